@@ -1,0 +1,262 @@
+"""The pushing world: physics, the movable eye, rendering and what the eye sees of the cube.
+
+``PushWorld`` knows nothing about rewards, detectors or gymnasium; the env wraps it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from control.sim.config import WorldConfig
+from control.sim.sampling import Scene, camera_region
+from control.sim.scene import GRIPPER_QUAT, MARKER_GROUP, PARKED_POS, build_model, gripper_body_pos_for_grip
+from perception.boxes import mask_to_box_xyxy
+from perception.camera import CameraPose, Intrinsics, pixel_centres, pixel_rays_camera
+
+#: Where the cube waits while the arm settles at reset (on the floor, far from everything).
+_CUBE_PARKING_XY = (3.0, 3.0)
+
+
+@dataclass(frozen=True)
+class CubeView:
+    """What the eye sees of the cube at the policy resolution (TASK_SPEC "Perception").
+
+    ``amodal_*``: the cube alone (its silhouette inside the image); ``modal_*``: the cube as
+    seen through everything else. v = modal / amodal pixels (0 when out of view)."""
+
+    visible_fraction: float
+    amodal_box_xyxy: np.ndarray | None
+    modal_box_xyxy: np.ndarray | None
+    amodal_pixels: int
+    modal_pixels: int
+
+
+class PushWorld:
+    """MuJoCo world of TASK_SPEC: Fetch arm, table, cube, goal, three distractor slots, eye.
+
+    The model is compiled once; ``reset(scene)`` writes the episode's layout into MjData."""
+
+    def __init__(self, cfg: WorldConfig | None = None):
+        self.cfg = cfg or WorldConfig()
+        self.model, self.ids = build_model(self.cfg)
+        self.data = mujoco.MjData(self.model)
+        self.region = camera_region(self.cfg)
+        self.intrinsics = Intrinsics.from_fovy(self.cfg.camera_fovy_deg, self.cfg.image_size_px, self.cfg.image_size_px)
+        # Visibility rays: the geom groups policy images show (markers excluded).
+        self._ray_groups = np.ones(6, dtype=np.uint8)
+        self._ray_groups[MARKER_GROUP] = 0
+        self._policy_option = mujoco.MjvOption()
+        self._policy_option.geomgroup[MARKER_GROUP] = 0
+        self._overview_option = mujoco.MjvOption()
+        self._overview_option.geomgroup[MARKER_GROUP] = 1
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        n = self.cfg.image_size_px
+        self._pixel_dirs_cam = pixel_rays_camera(pixel_centres(self.intrinsics).reshape(-1, 2), self.intrinsics)
+        self._ray_geomid = np.zeros(n * n, dtype=np.int32)
+        self._ray_dist = np.zeros(n * n, dtype=np.float64)
+        self._home_qpos = self._settle_home()
+        self.scene: Scene | None = None
+
+    # ------------------------------------------------------------------ physics
+    def _set_gripper_target(self, xy: np.ndarray) -> None:
+        target = gripper_body_pos_for_grip(np.array([xy[0], xy[1], self.cfg.gripper_z]))
+        self.data.mocap_pos[self.ids.gripper_mocap] = target
+        self.data.mocap_quat[self.ids.gripper_mocap] = GRIPPER_QUAT
+
+    def _set_cube(self, xy: np.ndarray, z: float) -> None:
+        q, v = self.ids.cube_qpos, self.ids.cube_qvel
+        self.data.qpos[q : q + 3] = (xy[0], xy[1], z)
+        self.data.qpos[q + 3 : q + 7] = (1.0, 0.0, 0.0, 0.0)
+        self.data.qvel[v : v + 6] = 0.0
+
+    def _settle_home(self) -> np.ndarray:
+        """Arm joint angles with the grip point at the region centre (computed once)."""
+        mujoco.mj_resetData(self.model, self.data)
+        self._set_cube(np.array(_CUBE_PARKING_XY), self.cfg.cube_half_size_m)
+        self._set_gripper_target(np.array(self.cfg.region_center_xy_m))
+        for _ in range(2 * self.cfg.settle_steps):
+            mujoco.mj_step(self.model, self.data)
+        return self.data.qpos[self.ids.arm_qpos].copy()
+
+    def reset(self, scene: Scene) -> None:
+        """Lay out ``scene``: arm from its home pose to the gripper start (cube parked out of
+        the way while it moves), then cube, goal, distractors and eye. Deterministic."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self.ids.arm_qpos] = self._home_qpos
+        self._set_cube(np.array(_CUBE_PARKING_XY), self.cfg.cube_half_size_m)
+        self._set_gripper_target(scene.gripper_xy)
+        for _ in range(self.cfg.settle_steps):
+            mujoco.mj_step(m, d)
+        d.qvel[:] = 0.0
+        self._set_cube(scene.cube_xy, self.cfg.cube_z)
+        d.mocap_pos[self.ids.goal_mocap] = (scene.goal_xy[0], scene.goal_xy[1], self.cfg.table_top_z + 0.001)
+        for i, (present, mocap, geom) in enumerate(
+            zip(scene.distractor_present, self.ids.distractor_mocap, self.ids.distractor_geom)
+        ):
+            if present:
+                # Centred at the cube's mid-height so the table cuts them (TASK_SPEC).
+                d.mocap_pos[mocap] = (scene.distractor_xy[i, 0], scene.distractor_xy[i, 1], self.cfg.cube_z)
+                m.geom_rgba[geom, :3] = scene.distractor_rgb[i]
+            else:
+                d.mocap_pos[mocap] = PARKED_POS
+        self._set_camera_xy(scene.camera_xy)
+        mujoco.mj_forward(m, d)
+        self.scene = scene
+
+    def _set_camera_xy(self, xy: np.ndarray) -> None:
+        self.data.mocap_pos[self.ids.eye_mocap] = (xy[0], xy[1], self.cfg.camera_z)
+
+    def step(self, gripper_delta_m: np.ndarray, camera_delta_m: np.ndarray) -> None:
+        """Command the grip point to its current xy + delta (clipped to the workspace) and the
+        eye to its xy + delta (projected onto its allowed region), then integrate one env step."""
+        target = np.clip(self.gripper_xy + gripper_delta_m, self.cfg.workspace_low, self.cfg.workspace_high)
+        self._set_gripper_target(target)
+        self._set_camera_xy(self.region.project(self.camera_xy + camera_delta_m))
+        for _ in range(self.cfg.substeps):
+            mujoco.mj_step(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)  # positions of the state after the last substep
+
+    def step_physics_only(self, n: int) -> None:
+        """Integrate ``n`` substeps without touching commands (the benchmark's baseline)."""
+        for _ in range(n):
+            mujoco.mj_step(self.model, self.data)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def gripper_target_xy(self) -> np.ndarray:
+        body = self.data.mocap_pos[self.ids.gripper_mocap]
+        return (body + (gripper_body_pos_for_grip(np.zeros(3)) * -1))[:2].copy()
+
+    @property
+    def grip_pos(self) -> np.ndarray:
+        """World position of the grip point (between the closed fingers)."""
+        rot = self.data.xmat[self.ids.gripper_body].reshape(3, 3)
+        return self.data.xpos[self.ids.gripper_body] + rot @ np.array([0.02, 0.0, 0.0])
+
+    @property
+    def gripper_xy(self) -> np.ndarray:
+        return self.grip_pos[:2].copy()
+
+    @property
+    def cube_pos(self) -> np.ndarray:
+        return self.data.xpos[self.ids.cube_body].copy()
+
+    @property
+    def cube_xy(self) -> np.ndarray:
+        return self.data.xpos[self.ids.cube_body][:2].copy()
+
+    @property
+    def camera_xy(self) -> np.ndarray:
+        return self.data.mocap_pos[self.ids.eye_mocap][:2].copy()
+
+    def camera_pose(self) -> CameraPose:
+        cam = self.ids.eye_camera
+        return CameraPose(position=self.data.cam_xpos[cam].copy(), rotation=self.data.cam_xmat[cam].reshape(3, 3).copy())
+
+    # ------------------------------------------------------------------ rendering
+    def _renderer(self, height: int, width: int) -> mujoco.Renderer:
+        key = (height, width)
+        if key not in self._renderers:
+            self._renderers[key] = mujoco.Renderer(self.model, height, width)
+        return self._renderers[key]
+
+    def render_rgb(self, size: int | None = None) -> np.ndarray:
+        """Policy view from the eye: uint8 (H, W, 3), rows top to bottom, markers hidden."""
+        n = size or self.cfg.image_size_px
+        r = self._renderer(n, n)
+        r.update_scene(self.data, camera=self.ids.eye_camera, scene_option=self._policy_option)
+        return r.render()
+
+    def render_segmentation(self, size: int | None = None) -> np.ndarray:
+        """(H, W) int32 geom id seen at each pixel from the eye (-1: none / not a geom)."""
+        n = size or self.cfg.image_size_px
+        r = self._renderer(n, n)
+        r.enable_segmentation_rendering()
+        try:
+            r.update_scene(self.data, camera=self.ids.eye_camera, scene_option=self._policy_option)
+            seg = r.render()
+        finally:
+            r.disable_segmentation_rendering()
+        ids = seg[..., 0].astype(np.int32)
+        ids[seg[..., 1] != mujoco.mjtObj.mjOBJ_GEOM] = -1
+        return ids
+
+    def render_overview(self, height: int = 240, width: int = 320) -> np.ndarray:
+        """A larger view of the table showing the eye and the goal markers."""
+        r = self._renderer(height, width)
+        r.update_scene(self.data, camera=self.ids.overview_camera, scene_option=self._overview_option)
+        return r.render()
+
+    # ------------------------------------------------------------------ what the eye sees
+    def cube_amodal_mask(self) -> np.ndarray:
+        """Pixels whose centre ray meets the cube, ignoring everything else (exact, by ray-box
+        intersection in the cube's frame: the cube's silhouette inside the image)."""
+        pose = self.camera_pose()
+        n = self.cfg.image_size_px
+        g = self.ids.cube_geom
+        rot = self.data.geom_xmat[g].reshape(3, 3)
+        origin = (pose.position - self.data.geom_xpos[g]) @ rot
+        dirs = self._pixel_dirs_cam @ (pose.rotation.T @ rot)  # world dirs expressed in the cube frame
+        h = self.model.geom_size[g]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (-h - origin) / dirs
+            t2 = (h - origin) / dirs
+        tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+        tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+        return (tmax >= np.maximum(tmin, 0.0)).reshape(n, n)
+
+    def cube_view(self) -> CubeView:
+        """Visible fraction and boxes of the cube from the eye, by casting the amodal pixels'
+        rays into the scene (``mj_multiRay``): a pixel is modal when its first hit is the cube.
+        Agrees with the segmentation render (tests/control/test_world.py) at a fraction of
+        the cost of a second render."""
+        amodal = self.cube_amodal_mask()
+        flat = np.flatnonzero(amodal.ravel())
+        n_amodal = int(flat.size)
+        if n_amodal == 0:
+            return CubeView(0.0, None, None, 0, 0)
+        pose = self.camera_pose()
+        dirs = np.ascontiguousarray(self._pixel_dirs_cam[flat] @ pose.rotation.T)
+        geomid = self._ray_geomid[:n_amodal]
+        dist = self._ray_dist[:n_amodal]
+        mujoco.mj_multiRay(self.model, self.data, pose.position, dirs.ravel(), self._ray_groups, 1, -1,
+                           geomid, dist, None, n_amodal, 1e3)
+        modal = np.zeros(amodal.size, dtype=bool)
+        modal[flat[geomid == self.ids.cube_geom]] = True
+        modal = modal.reshape(amodal.shape)
+        n_modal = int(modal.sum())
+        return CubeView(
+            visible_fraction=n_modal / n_amodal,
+            amodal_box_xyxy=mask_to_box_xyxy(amodal),
+            modal_box_xyxy=mask_to_box_xyxy(modal),
+            amodal_pixels=n_amodal,
+            modal_pixels=n_modal,
+        )
+
+    def cube_view_from_segmentation(self) -> CubeView:
+        """The same quantities from a segmentation render (the reference the rays are tested against)."""
+        amodal = self.cube_amodal_mask()
+        modal = (self.render_segmentation() == self.ids.cube_geom)
+        n_amodal, n_modal = int(amodal.sum()), int(modal.sum())
+        return CubeView(
+            visible_fraction=(n_modal / n_amodal) if n_amodal else 0.0,
+            amodal_box_xyxy=mask_to_box_xyxy(amodal),
+            modal_box_xyxy=mask_to_box_xyxy(modal),
+            amodal_pixels=n_amodal,
+            modal_pixels=n_modal,
+        )
+
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_renderers"] = {}  # GL contexts do not pickle; recreated on first render
+        return state
+
+    def close(self) -> None:
+        for r in self._renderers.values():
+            r.close()
+        self._renderers = {}

@@ -1,0 +1,36 @@
+"""Box formats, converted in one place. ``box_xyxy``: (x1, y1, x2, y2) in pixels, the
+torchvision format; ``bbox_xywh``: (x, y, w, h), the COCO format. Pixel convention: see
+perception.camera."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def xyxy_to_xywh(box_xyxy: np.ndarray) -> np.ndarray:
+    b = np.asarray(box_xyxy, dtype=float)
+    return np.concatenate([b[..., :2], b[..., 2:] - b[..., :2]], axis=-1)
+
+
+def xywh_to_xyxy(bbox_xywh: np.ndarray) -> np.ndarray:
+    b = np.asarray(bbox_xywh, dtype=float)
+    return np.concatenate([b[..., :2], b[..., :2] + b[..., 2:]], axis=-1)
+
+
+def box_centre(box_xyxy: np.ndarray) -> np.ndarray:
+    b = np.asarray(box_xyxy, dtype=float)
+    return (b[..., :2] + b[..., 2:]) / 2
+
+
+def box_area(box_xyxy: np.ndarray) -> np.ndarray:
+    b = np.asarray(box_xyxy, dtype=float)
+    return np.clip(b[..., 2] - b[..., 0], 0, None) * np.clip(b[..., 3] - b[..., 1], 0, None)
+
+
+def mask_to_box_xyxy(mask: np.ndarray) -> np.ndarray | None:
+    """Tight box of a boolean (H, W) mask in pixel-edge coordinates; None if the mask is empty."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], dtype=float)
