@@ -101,13 +101,19 @@ class OccludedPushEnv(gym.Env):
         self.world = PushWorld(self.config.world)
         w = self.config.world
         n = w.image_size_px
-        inf = np.float32(np.inf)
+        self._table_low, self._table_high = self._table_bounds()
+        travel = w.camera_max_travel_m
+        cam_lo, cam_hi = np.asarray(w.camera_start_xy) - travel, np.asarray(w.camera_start_xy) + travel
+        obs_low = np.array([*w.workspace_low, *self._table_low, *cam_lo, 0.0], dtype=np.float32)
+        obs_high = np.array([*w.workspace_high, *self._table_high, *cam_hi, 1.0], dtype=np.float32)
+        # The cube can be pushed off the table edge; 0.5 m around the table bounds where it can land.
+        goal_low, goal_high = (self._table_low - 0.5).astype(np.float32), (self._table_high + 0.5).astype(np.float32)
         self.observation_space = spaces.Dict(
             {
-                "observation": spaces.Box(-inf, inf, shape=(len(OBSERVATION_FIELDS),), dtype=np.float32),
+                "observation": spaces.Box(obs_low, obs_high, dtype=np.float32),
                 "image": spaces.Box(0, 255, shape=(n, n, 3), dtype=np.uint8),
-                "achieved_goal": spaces.Box(-inf, inf, shape=(2,), dtype=np.float32),
-                "desired_goal": spaces.Box(-inf, inf, shape=(2,), dtype=np.float32),
+                "achieved_goal": spaces.Box(goal_low, goal_high, dtype=np.float32),
+                "desired_goal": spaces.Box(goal_low, goal_high, dtype=np.float32),
             }
         )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
@@ -174,6 +180,11 @@ class OccludedPushEnv(gym.Env):
         return np.zeros(np.shape(self._distance(achieved_goal, desired_goal)), dtype=bool)
 
     # ------------------------------------------------------------------ internals
+    def _table_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        w = self.config.world
+        centre, half = np.asarray(w.table_center_m[:2]), np.asarray(w.table_half_size_m[:2])
+        return centre - half, centre + half
+
     def _validate_action(self, action) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,):
@@ -194,7 +205,9 @@ class OccludedPushEnv(gym.Env):
             point = lift_to_plane(box_centre(det.box_xyxy), world.camera_pose(), world.intrinsics,
                                   cfg.world.table_top_z + cfg.lift_plane_height_m)
             if np.all(np.isfinite(point)):
-                self._estimate = point[:2]
+                # A lifted point off the table is certainly wrong about where the cube is:
+                # keep the estimate on the table top.
+                self._estimate = np.clip(point[:2], self._table_low, self._table_high)
                 detected = True
         gripper = world.gripper_xy
         if self._estimate is None:  # nothing detected yet this episode: the gripper xy (TASK_SPEC)

@@ -48,11 +48,7 @@ class PushWorld:
         # Visibility rays: the geom groups policy images show (markers excluded).
         self._ray_groups = np.ones(6, dtype=np.uint8)
         self._ray_groups[MARKER_GROUP] = 0
-        self._policy_option = mujoco.MjvOption()
-        self._policy_option.geomgroup[MARKER_GROUP] = 0
-        self._overview_option = mujoco.MjvOption()
-        self._overview_option.geomgroup[MARKER_GROUP] = 1
-        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        self._make_render_state()
         n = self.cfg.image_size_px
         self._pixel_dirs_cam = pixel_rays_camera(pixel_centres(self.intrinsics).reshape(-1, 2), self.intrinsics)
         self._ray_geomid = np.zeros(n * n, dtype=np.int32)
@@ -251,10 +247,20 @@ class PushWorld:
         )
 
     # ------------------------------------------------------------------ pickling
+    def _make_render_state(self) -> None:
+        self._policy_option = mujoco.MjvOption()
+        self._policy_option.geomgroup[MARKER_GROUP] = 0
+        self._overview_option = mujoco.MjvOption()
+        self._overview_option.geomgroup[MARKER_GROUP] = 1
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+
     def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
-        state["_renderers"] = {}  # GL contexts do not pickle; recreated on first render
-        return state
+        # GL contexts and render options do not pickle; they are rebuilt on unpickling.
+        return {k: v for k, v in self.__dict__.items() if k not in ("_renderers", "_policy_option", "_overview_option")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._make_render_state()
 
     def close(self) -> None:
         for r in self._renderers.values():

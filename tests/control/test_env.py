@@ -1,0 +1,240 @@
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import control.envs  # noqa: F401  (registers the ids)
+from control.envs import OBSERVATION_FIELDS, OccludedPushEnv
+from control.sim import ConfigError, Scene, camera_region
+from perception.detector import MISS, Detection
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make("OccludedPushDistractors-v0").unwrapped
+    yield e
+    e.close()
+
+
+def _rollout(env, seed, n=25):
+    obs, _ = env.reset(seed=seed)
+    act_rng = np.random.default_rng(seed)
+    trace = [obs]
+    for _ in range(n):
+        obs, r, term, trunc, info = env.step(act_rng.uniform(-1, 1, 4))
+        trace.append((obs, r, term, trunc, info["visible_fraction"], info["detected"]))
+        if term or trunc:
+            obs, _ = env.reset()
+            trace.append(obs)
+    return trace
+
+
+def _same(a, b):
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return np.array_equal(a, b)
+
+
+def test_gymnasium_check_env_passes():
+    for env_id in control.envs.ENV_IDS:
+        for mode in ("static", "active", "random"):
+            e = gym.make(env_id, camera_mode=mode).unwrapped
+            check_env(e, skip_render_check=True)
+            e.close()
+
+
+def test_goal_env_contract(env):
+    obs, info = env.reset(seed=0)
+    assert set(obs) == {"observation", "image", "achieved_goal", "desired_goal"}
+    assert obs["observation"].shape == (len(OBSERVATION_FIELDS),)
+    assert obs["image"].dtype == np.uint8 and obs["image"].shape == (64, 64, 3)
+    np.testing.assert_allclose(obs["achieved_goal"], info["cube_xy"], atol=1e-6)  # the TRUE cube xy
+    for key in ("is_success", "visible_fraction", "detected", "cube_xy"):
+        assert key in info
+    assert env.action_space.shape == (4,)
+
+
+def test_same_seed_gives_identical_rollouts_images_included(env):
+    assert _same(_rollout(env, 3), _rollout(env, 3))
+    assert not _same(_rollout(env, 3), _rollout(env, 4))
+
+
+def test_resets_randomise(env):
+    starts = [env.reset(seed=s)[0] for s in range(5)] + [env.reset()[0] for _ in range(5)]
+    cubes = {tuple(np.round(o["achieved_goal"], 4)) for o in starts}
+    goals = {tuple(np.round(o["desired_goal"], 4)) for o in starts}
+    assert len(cubes) == 10 and len(goals) == 10
+
+
+def test_pickling_round_trips(env):
+    env.reset(seed=11)
+    for _ in range(3):
+        env.step(np.full(4, 0.3))
+    clone = pickle.loads(pickle.dumps(env))
+    actions = np.random.default_rng(0).uniform(-1, 1, (8, 4))
+    for a in actions:
+        o1, r1, t1, u1, _ = env.step(a)
+        o2, r2, t2, u2, _ = clone.step(a)
+        assert _same(o1, o2) and (r1, t1, u1) == (r2, t2, u2)
+    clone.close()
+
+
+@pytest.mark.parametrize("visibility_reward", [0.0, 0.25])
+def test_step_reward_equals_batched_compute_reward(visibility_reward):
+    e = OccludedPushEnv(with_distractors=True, visibility_reward=visibility_reward)
+    e.reset(seed=5)
+    ag, dg, infos, rewards, terms = [], [], [], [], []
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        obs, r, term, trunc, info = e.step(rng.uniform(-1, 1, 4))
+        ag.append(obs["achieved_goal"]); dg.append(obs["desired_goal"]); infos.append(info)
+        rewards.append(r); terms.append(term)
+        if term or trunc:
+            e.reset()
+    ag, dg = np.array(ag), np.array(dg)
+    np.testing.assert_array_equal(e.compute_reward(ag, dg, infos), rewards)
+    batched_info = {"detected": np.array([i["detected"] for i in infos])}
+    np.testing.assert_array_equal(e.compute_reward(ag, dg, batched_info), rewards)
+    np.testing.assert_array_equal(e.compute_terminated(ag, dg, infos), terms)
+    # relabelled goals: the achieved goal itself is a success (reward 0 + visibility bonus)
+    relabelled = e.compute_reward(ag, ag, infos)
+    np.testing.assert_array_equal(relabelled, visibility_reward * batched_info["detected"])
+    assert not np.any(e.compute_truncated(ag, dg, infos))
+    if visibility_reward:
+        with pytest.raises(KeyError, match="detected"):
+            e.compute_reward(ag, dg, {})
+    e.close()
+
+
+def test_success_terminates_with_zero_reward():
+    e = OccludedPushEnv()
+    e.reset(seed=0)
+    cfg = e.config.world
+    cube = np.array(cfg.region_center_xy_m)
+    scene = Scene(cube, cube + [0.01, 0.0], cube + [0.15, 0.1], np.array(cfg.camera_start_xy),
+                  (False, False, False), np.zeros((3, 2)), np.zeros((3, 3)))
+    e.reset(seed=0, options={"scene": scene})
+    obs, r, term, trunc, info = e.step(np.zeros(4))
+    assert term and not trunc and r == 0.0 and info["is_success"]
+    e.close()
+
+
+def test_time_out_is_truncation(env):
+    env.reset(seed=1)
+    for t in range(env.config.max_episode_steps):
+        _, r, term, trunc, _ = env.step(np.zeros(4))
+        assert not term and r == -1.0
+    assert trunc
+
+
+def test_camera_never_leaves_its_allowed_region(env):
+    region = camera_region(env.config.world)
+    rng = np.random.default_rng(2)
+    env.reset(seed=2)
+    for i in range(300):
+        direction = np.array([1.0, 0.2]) if i % 100 < 50 else rng.uniform(-1, 1, 2)
+        obs, _, term, trunc, _ = env.step(np.concatenate([rng.uniform(-1, 1, 2), direction]))
+        assert region.contains(obs["observation"][4:6], tol=1e-5)
+        if term or trunc:
+            env.reset()
+
+
+def test_camera_modes():
+    static = OccludedPushEnv(camera_mode="static")
+    obs0, _ = static.reset(seed=0)
+    obs, _, _, _, info = static.step(np.array([0, 0, 1.0, 1.0]))
+    np.testing.assert_array_equal(obs["observation"][4:6], obs0["observation"][4:6])
+    rand = OccludedPushEnv(camera_mode="random")
+    rand.reset(seed=0)
+    executed = [rand.step(np.zeros(4))[4]["executed_camera_action"] for _ in range(10)]
+    assert np.std(executed) > 0.3  # uniform in [-1, 1] whatever the agent asked
+    active = OccludedPushEnv(camera_mode="active")
+    obs0, _ = active.reset(seed=0)
+    obs, *_ = active.step(np.array([0, 0, 0.5, -0.5]))
+    np.testing.assert_allclose(obs["observation"][4:6] - obs0["observation"][4:6], [0.03, -0.03], atol=1e-6)
+    for e in (static, rand, active):
+        e.close()
+
+
+class _NeverDetects:
+    def reset(self, rng):
+        pass
+
+    def detect(self, frame):
+        return MISS
+
+
+class _AlwaysAt:
+    def __init__(self, box):
+        self.box = np.asarray(box, float)
+
+    def reset(self, rng):
+        pass
+
+    def detect(self, frame):
+        return Detection(True, self.box, 0.99)
+
+
+def test_injected_detector_drives_the_estimate():
+    blind = OccludedPushEnv(detector=_NeverDetects())
+    obs, info = blind.reset(seed=0)
+    # nothing detected yet: the estimate is the gripper xy (TASK_SPEC)
+    np.testing.assert_array_equal(obs["observation"][2:4], obs["observation"][0:2])
+    assert obs["observation"][6] == 0.0 and not info["detected"]
+    blind.close()
+    # a detector that reports the true amodal box: estimate within 2.5 cm of the cube
+    from perception.detector import SimulatedDetector, SimulatedDetectorParams, PiecewiseLinear
+
+    perfect = SimulatedDetector(SimulatedDetectorParams(PiecewiseLinear((0.0, 1.0), (1.0, 1.0)), PiecewiseLinear((0.0, 1.0), (0.0, 0.0))))
+    e = OccludedPushEnv(detector=perfect)
+    obs, info = e.reset(seed=0)
+    assert info["visible_fraction"] > 0.9
+    assert np.linalg.norm(obs["observation"][2:4] - obs["achieved_goal"]) < 0.025
+    e.close()
+
+
+def test_estimate_is_kept_on_a_miss():
+    e = OccludedPushEnv(detector=_AlwaysAt([30, 30, 40, 40]))
+    obs, _ = e.reset(seed=0)
+    est = obs["observation"][2:4].copy()
+    e.detector = _NeverDetects()
+    obs, _, _, _, info = e.step(np.array([0.5, 0.5, 0, 0]))
+    np.testing.assert_array_equal(obs["observation"][2:4], est)
+    assert not info["detected"]
+    e.close()
+
+
+def test_bad_actions_are_refused_with_a_message(env):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(4,\)"):
+        env.step(np.zeros(2))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.array([0, np.nan, 0, 0]))
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(camera_mode="wobbly"), "camera_mode"),
+        (dict(max_episode_steps=0), "max_episode_steps"),
+        (dict(success_radius_m=-1.0), "success_radius_m"),
+        (dict(substeps=0), "substeps"),
+        (dict(camera_stepsize=1), "unknown option"),
+        (dict(lift_plane_height_m=1.0), "lift_plane_height_m"),
+    ],
+)
+def test_bad_config_is_refused_with_a_message(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        OccludedPushEnv(**kwargs)
+
+
+def test_visibility_reward_is_added_when_detected():
+    e = OccludedPushEnv(visibility_reward=0.25)
+    e.reset(seed=0)
+    _, r, term, _, info = e.step(np.zeros(4))
+    assert r == pytest.approx(-1.0 + 0.25 * info["detected"])
+    e.close()
