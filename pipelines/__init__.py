@@ -1,0 +1,2 @@
+"""One module per stage a user runs (scene demo, dataset, detector, rl, evaluation): the only
+code that parses argv, seeds global RNGs or creates directories."""
