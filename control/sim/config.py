@@ -96,8 +96,8 @@ class WorldConfig:
     """Degrees below horizontal."""
     camera_azimuth_deg: float = 40.6
     """Heading in the xy plane, degrees from +x towards +y. Ours: 40.6 = atan2(0.30, 0.35) aims
-    at the region centre; the original's 36 left 7% of cube starts partly out of frame here
-    (3.7% at 40.6; measured by pipelines/scene_demo.py)."""
+    at the region centre; the original's 36 left 7% of 600 cube starts partly out of frame
+    here, 40.6 leaves 4.8% of 1000 (results/scene_stats.json)."""
     camera_fovy_deg: float = 55.0
     camera_step_m: float = 0.06
     """Camera action (dx, dy) in [-1, 1]^2 is scaled by this per axis per step."""

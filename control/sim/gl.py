@@ -21,7 +21,7 @@ CANDIDATES = ("egl", "osmesa")
 
 #: Debian packages each backend needs (what ``make setup`` installs).
 DEBIAN_PACKAGES = {
-    "egl": "libegl1 libopengl0 libgl1-mesa-dri",
+    "egl": "libegl1 libegl-mesa0 libopengl0 libgl1-mesa-dri",
     "osmesa": "libosmesa6",
 }
 
@@ -56,10 +56,10 @@ def probe(backend: str, timeout_s: float = 60.0) -> tuple[bool, str]:
 
 
 def _install_hint() -> str:
-    pkgs = " ".join(DEBIAN_PACKAGES[b] for b in CANDIDATES)
+    pkgs = " ".join(DEBIAN_PACKAGES.values())
     return (
         f"Install the Debian packages for headless rendering (`make setup` does this as root): "
-        f"apt-get install -y {pkgs}; or set MUJOCO_GL to a backend that works here ({', '.join(CANDIDATES)})."
+        f"apt-get install -y {pkgs}; or set MUJOCO_GL to a backend that works here ({', '.join(DEBIAN_PACKAGES)})."
     )
 
 
