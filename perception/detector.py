@@ -156,12 +156,12 @@ class SimulatedDetector:
         if self._rng is None:
             raise RuntimeError("SimulatedDetector.detect called before reset(rng)")
         first, self._first = self._first, False
+        # Draw both numbers on every call so the stream does not depend on the outcome.
+        u = self._rng.uniform()
+        noise = self._rng.normal(size=4)
         if frame.amodal_box_xyxy is None:  # out of view: nothing to detect
             return MISS
         v = float(frame.visible_fraction)
-        # Draw both numbers every call so the stream does not depend on the outcome.
-        u = self._rng.uniform()
-        noise = self._rng.normal(size=4)
         p = float(self.params.detection_probability(v))
         if not ((first and self.params.always_detect_first_frame) or u < p):
             return MISS

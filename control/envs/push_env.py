@@ -50,6 +50,8 @@ class PushEnvConfig:
     (pipelines/scene_demo.py reports it)."""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.world, WorldConfig):
+            raise ConfigError("world must be a WorldConfig")
         if self.camera_mode not in CAMERA_MODES:
             raise ConfigError(f"camera_mode must be one of {CAMERA_MODES}, got {self.camera_mode!r}")
         if self.max_episode_steps < 1:
@@ -62,8 +64,6 @@ class PushEnvConfig:
             raise ConfigError(
                 f"lift_plane_height_m must be in [0, camera height {self.world.camera_height_m}), got {self.lift_plane_height_m}"
             )
-        if not isinstance(self.world, WorldConfig):
-            raise ConfigError("world must be a WorldConfig")
 
 
 def _config_from_kwargs(config: PushEnvConfig | None, overrides: Mapping[str, Any]) -> PushEnvConfig:
@@ -97,6 +97,8 @@ class OccludedPushEnv(gym.Env):
         if detector is not None and not isinstance(detector, Detector):
             raise TypeError("detector must have reset(rng) and detect(frame) -> Detection (perception.detector.Detector)")
         self.render_mode = render_mode
+        step_s = self.config.world.substeps * self.config.world.timestep_s
+        self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / step_s))}
         self.detector: Detector = detector if detector is not None else SimulatedDetector()
         self.world = PushWorld(self.config.world)
         w = self.config.world
@@ -244,4 +246,4 @@ def _info_field(info, key: str, shape: tuple) -> np.ndarray:
             raise KeyError(f"compute_reward needs '{key}' in every info when visibility_reward is on") from None
     else:
         raise TypeError(f"info must be a dict or a sequence of dicts, got {type(info).__name__}")
-    return np.broadcast_to(value.reshape(value.shape if value.shape == shape else shape), shape)
+    return np.broadcast_to(value, shape)

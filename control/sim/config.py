@@ -129,8 +129,10 @@ class WorldConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, float):
-                _require(math.isfinite(v), f"WorldConfig.{f.name} must be finite, got {v}")
+            values = v if isinstance(v, tuple) else (v,)
+            for x in values:
+                if isinstance(x, float):
+                    _require(math.isfinite(x), f"WorldConfig.{f.name} must be finite, got {v}")
         _require(self.region_size_m[0] > 0 and self.region_size_m[1] > 0, "WorldConfig.region_size_m must be positive")
         _require(
             0 <= self.goal_min_distance_m < self.goal_max_distance_m,

@@ -123,11 +123,6 @@ class PushWorld:
 
     # ------------------------------------------------------------------ state
     @property
-    def gripper_target_xy(self) -> np.ndarray:
-        body = self.data.mocap_pos[self.ids.gripper_mocap]
-        return (body + (gripper_body_pos_for_grip(np.zeros(3)) * -1))[:2].copy()
-
-    @property
     def grip_pos(self) -> np.ndarray:
         """World position of the grip point (between the closed fingers)."""
         rot = self.data.xmat[self.ids.gripper_body].reshape(3, 3)

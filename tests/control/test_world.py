@@ -156,6 +156,7 @@ def test_pushing_moves_the_cube(world):
         ("distractor_placement", "everywhere", "distractor_placement"),
         ("region_size_m", (0.8, 0.4), "sampling region must lie on the table"),
         ("cube_half_size_m", float("nan"), "finite"),
+        ("region_center_xy_m", (1.3, float("inf")), "finite"),
     ],
 )
 def test_bad_world_config_is_refused_with_a_message(field, value, match):
