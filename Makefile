@@ -4,9 +4,11 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.setup-done
 SEED   ?= 0
+PRESET ?= cpu
+ARGS   ?=
 OUT    ?= artifacts
 
-.PHONY: setup test test-slow demo bench-env clean
+.PHONY: setup test test-slow demo dataset detector bench-env bench-dataset bench-detector clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
@@ -27,6 +29,22 @@ test-slow: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m pipelines.scene_demo --seed $(SEED) --out $(OUT)/demo/scenes.png --stats $(OUT)/demo/scene_stats.json
 	@echo "open $(OUT)/demo/scenes.png"
+
+## dataset: render the detector's amodal COCO dataset -> artifacts/$(PRESET)/dataset (resumes if interrupted)
+dataset: $(STAMP)
+	$(PY) -m pipelines.dataset --preset $(PRESET) --seed $(SEED) $(ARGS)
+
+## detector: train + evaluate the Faster R-CNN, calibrate the simulated detector -> artifacts/$(PRESET)/detector
+##           (resumes from last.pt; ARGS="--weights FILE" initialises from local COCO/ImageNet weights)
+detector: $(STAMP)
+	$(PY) -m pipelines.detector --preset $(PRESET) --seed $(SEED) $(ARGS)
+
+## bench-dataset / bench-detector: images/s of dataset rendering; detector ms/image (cpu vs paper model)
+bench-dataset: $(STAMP)
+	$(PY) benchmarks/dataset_images.py
+
+bench-detector: $(STAMP)
+	$(PY) benchmarks/detector_inference.py $(ARGS)
 
 ## bench-env: env steps/s (full step) vs physics alone, one core
 bench-env: $(STAMP)

@@ -1,0 +1,263 @@
+"""Render the detector's dataset: random-camera scenes of the distractor task with the cube's
+amodal box (TASK_SPEC "Detector", paper Sec. 3).
+
+Layout of a dataset folder::
+
+    images/{train,val}/000123.png     64x64 RGB
+    records/000123.json               one per image, written atomically: the resume unit
+    annotations/instances_{train,val}.json   COCO, written at the end
+    dataset.json                      manifest, written last: its presence marks the set complete
+
+Each image ``i`` has its own seed stream ``SeedSequence([seed, i])``: the same seed gives the same
+files whatever the number of workers or interruptions.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from control.sim import PushWorld, WorldConfig, camera_region, sample_scene
+from perception.boxes import xyxy_to_xywh
+
+CATEGORY = {"id": 1, "name": "cube", "supercategory": "object"}
+FORMAT_VERSION = 1
+
+
+class DatasetError(ValueError):
+    """A dataset folder is missing, incomplete, malformed or of another configuration."""
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    n_train: int = 8000
+    n_val: int = 2000
+    seed: int = 0
+    min_amodal_area_px: int = 50
+    """Images whose cube covers fewer amodal pixels are negatives (no annotation)."""
+    min_visible_fraction: float = 0.1
+    """...and so are images whose cube is less visible than this."""
+    world: WorldConfig = field(default_factory=WorldConfig)
+
+    def __post_init__(self) -> None:
+        if self.n_train < 1 or self.n_val < 0:
+            raise DatasetError(f"need n_train >= 1 and n_val >= 0, got {self.n_train} and {self.n_val}")
+        if not 0 <= self.min_visible_fraction <= 1:
+            raise DatasetError(f"min_visible_fraction must be in [0, 1], got {self.min_visible_fraction}")
+        if self.min_amodal_area_px < 0:
+            raise DatasetError("min_amodal_area_px must be >= 0")
+
+    @property
+    def n_images(self) -> int:
+        return self.n_train + self.n_val
+
+    def split_of(self, index: int) -> str:
+        return "train" if index < self.n_train else "val"
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        return json.loads(json.dumps(d))  # tuples -> lists: what the JSON will hold
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temp file in the same folder and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def image_rng(seed: int, index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, index]))
+
+
+def render_example(world: PushWorld, cfg: DatasetConfig, index: int) -> tuple[np.ndarray, dict]:
+    """Image ``index`` and its record (scene, camera pose, cube view, annotation or None)."""
+    rng = image_rng(cfg.seed, index)
+    region = camera_region(cfg.world)
+    scene = sample_scene(rng, cfg.world, with_distractors=True, camera_xy=region.sample(rng))
+    world.reset(scene)
+    image = world.render_rgb()
+    view = world.cube_view()
+    pose = world.camera_pose()
+    positive = (view.amodal_pixels >= cfg.min_amodal_area_px and view.visible_fraction >= cfg.min_visible_fraction
+                and view.amodal_box_xyxy is not None)
+    annotation = None
+    if positive:
+        annotation = {
+            "bbox": [float(x) for x in xyxy_to_xywh(view.amodal_box_xyxy)],
+            "area": float(view.amodal_pixels),
+            "iscrowd": 0,
+            "category_id": CATEGORY["id"],
+            "visible_fraction": float(view.visible_fraction),
+            "modal_bbox": None if view.modal_box_xyxy is None else [float(x) for x in xyxy_to_xywh(view.modal_box_xyxy)],
+            "amodal_area": int(view.amodal_pixels),
+        }
+    record = {
+        "index": index,
+        "split": cfg.split_of(index),
+        "file_name": f"{cfg.split_of(index)}/{index:06d}.png",
+        "width": image.shape[1],
+        "height": image.shape[0],
+        # ground truth kept with every image (negatives too): calibration and lifting use it
+        "visible_fraction": float(view.visible_fraction),
+        "amodal_area": int(view.amodal_pixels),
+        "amodal_bbox": None if view.amodal_box_xyxy is None else [float(x) for x in xyxy_to_xywh(view.amodal_box_xyxy)],
+        "cube_xyz": [float(x) for x in world.cube_pos],
+        "camera_position": [float(x) for x in pose.position],
+        "camera_rotation": [float(x) for x in pose.rotation.ravel()],
+        "camera_fovy_deg": cfg.world.camera_fovy_deg,
+        "n_distractors": scene.n_distractors,
+        "annotation": annotation,
+    }
+    return image, record
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def record_path(root: Path, index: int) -> Path:
+    return root / "records" / f"{index:06d}.json"
+
+
+def image_path(root: Path, record_or_file: dict | str) -> Path:
+    name = record_or_file["file_name"] if isinstance(record_or_file, dict) else record_or_file
+    return root / "images" / name
+
+
+def is_done(root: Path, index: int) -> bool:
+    """An image is done when its record exists; the PNG is written before the record."""
+    return record_path(root, index).exists()
+
+
+# Worker state (one PushWorld per process)
+_WORLD: PushWorld | None = None
+_CFG: DatasetConfig | None = None
+_ROOT: Path | None = None
+
+
+def _init_worker(cfg: DatasetConfig, root: str) -> None:
+    global _WORLD, _CFG, _ROOT
+    _CFG, _ROOT = cfg, Path(root)
+    _WORLD = PushWorld(cfg.world)
+
+
+def generate_one(index: int) -> int:
+    assert _WORLD is not None and _CFG is not None and _ROOT is not None
+    image, record = render_example(_WORLD, _CFG, index)
+    write_atomic(image_path(_ROOT, record), encode_png(image))
+    write_atomic(record_path(_ROOT, index), json.dumps(record, sort_keys=True).encode())
+    return index
+
+
+def generate(cfg: DatasetConfig, root: Path, workers: int = 2, progress: Any = None) -> list[int]:
+    """Render every image not yet done (resume), with ``workers`` processes. Returns the
+    indices rendered by this call. ``progress(n)`` is called after each image."""
+    todo = [i for i in range(cfg.n_images) if not is_done(root, i)]
+    if not todo:
+        return []
+    if workers <= 1:
+        _init_worker(cfg, str(root))
+        for i in todo:
+            generate_one(i)
+            if progress:
+                progress(1)
+        return todo
+    import multiprocessing as mp
+
+    # spawn: no GL or MuJoCo state is inherited from the parent
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(cfg, str(root))) as pool:
+        for _ in pool.imap_unordered(generate_one, todo, chunksize=16):
+            if progress:
+                progress(1)
+    return todo
+
+
+def load_records(root: Path, indices: Iterable[int]) -> list[dict]:
+    return [json.loads(record_path(root, i).read_text()) for i in indices]
+
+
+def coco_dict(cfg: DatasetConfig, records: list[dict], split: str, info: dict) -> dict:
+    images, annotations = [], []
+    for r in records:
+        images.append({
+            "id": r["index"], "file_name": r["file_name"], "width": r["width"], "height": r["height"],
+            "visible_fraction": r["visible_fraction"], "amodal_area": r["amodal_area"], "amodal_bbox": r["amodal_bbox"],
+            "cube_xyz": r["cube_xyz"], "camera_position": r["camera_position"], "camera_rotation": r["camera_rotation"],
+            "camera_fovy_deg": r["camera_fovy_deg"], "n_distractors": r["n_distractors"],
+        })
+        if r["annotation"] is not None:
+            annotations.append({"id": r["index"] + 1, "image_id": r["index"], **r["annotation"]})
+    return {"info": {**info, "split": split}, "licenses": [], "categories": [CATEGORY], "images": images,
+            "annotations": annotations}
+
+
+def finalize(cfg: DatasetConfig, root: Path, info: dict) -> dict:
+    """Write the COCO jsons from the records, then the manifest (last)."""
+    summary = {}
+    for split, indices in (("train", range(cfg.n_train)), ("val", range(cfg.n_train, cfg.n_images))):
+        records = load_records(root, indices)
+        coco = coco_dict(cfg, records, split, info)
+        write_atomic(root / "annotations" / f"instances_{split}.json", json.dumps(coco).encode())
+        summary[split] = {"images": len(coco["images"]), "annotations": len(coco["annotations"])}
+    manifest = {"format_version": FORMAT_VERSION, "config": cfg.to_dict(), "info": info, "splits": summary,
+                "image_size_px": cfg.world.image_size_px}
+    write_atomic(root / "dataset.json", json.dumps(manifest, indent=2).encode())
+    return manifest
+
+
+def check_existing(cfg: DatasetConfig, root: Path) -> None:
+    """Refuse to resume into a folder made with another configuration."""
+    marker = root / "config.json"
+    if marker.exists():
+        old = json.loads(marker.read_text())
+        if old != cfg.to_dict():
+            diff = sorted(k for k in set(old) | set(cfg.to_dict()) if old.get(k) != cfg.to_dict().get(k))
+            raise DatasetError(
+                f"{root} holds a dataset of another configuration (differs in {diff}); choose another OUT "
+                f"folder or delete it to regenerate"
+            )
+    else:
+        write_atomic(marker, json.dumps(cfg.to_dict(), indent=2, sort_keys=True).encode())
+
+
+def open_dataset(root: Path, image_size_px: int | None = None) -> dict:
+    """Check a finished dataset folder and return its manifest; errors name the fix."""
+    root = Path(root)
+    manifest_path = root / "dataset.json"
+    if not manifest_path.exists():
+        hint = "it is incomplete: rerun `make dataset` to resume it" if (root / "records").exists() else "run `make dataset`"
+        raise DatasetError(f"no finished dataset at {root} ({hint})")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        size = int(manifest["image_size_px"])
+        for split in ("train", "val"):
+            if not (root / "annotations" / f"instances_{split}.json").exists():
+                raise KeyError(f"annotations/instances_{split}.json")
+    except (KeyError, ValueError, TypeError) as e:
+        raise DatasetError(f"{root} is not a well-formed dataset ({e}); delete it and run `make dataset`") from None
+    if image_size_px is not None and size != image_size_px:
+        raise DatasetError(
+            f"{root} has {size}x{size} images but {image_size_px}x{image_size_px} are needed; regenerate with "
+            f"`make dataset` at that image size or point to a matching dataset"
+        )
+    return manifest

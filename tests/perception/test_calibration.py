@@ -1,0 +1,54 @@
+import numpy as np
+
+from perception.detector import PiecewiseLinear, SimulatedDetector, SimulatedDetectorParams, Frame, paper_detection_curve
+from perception.detector_train import _pav, calibrate, coco_ap, lr_at, TrainConfig
+
+
+def test_pav_gives_the_monotone_least_squares_fit():
+    np.testing.assert_allclose(_pav(np.array([0.1, 0.5, 0.3, 0.9]), np.ones(4)), [0.1, 0.4, 0.4, 0.9])
+    np.testing.assert_allclose(_pav(np.array([3.0, 1.0, 2.0]), np.array([1.0, 1.0, 1.0]), increasing=False), [3, 1.5, 1.5])
+    fit = _pav(np.random.default_rng(0).uniform(size=50), np.ones(50))
+    assert np.all(np.diff(fit) >= -1e-12)
+
+
+def test_calibration_recovers_a_known_detector():
+    """Outcomes simulated from the paper's detector come back as its p(v) and sigma(v)."""
+    truth = SimulatedDetectorParams(always_detect_first_frame=False,
+                                    box_sigma_px=PiecewiseLinear((0.0, 1.0), (2.0, 0.0)))
+    det = SimulatedDetector(truth)
+    rng = np.random.default_rng(0)
+    det.reset(rng)
+    gt = np.array([20.0, 20.0, 31.0, 31.0])
+    outcomes = []
+    for v in rng.uniform(0, 1, 20_000):
+        d = det.detect(Frame(np.zeros((64, 64, 3), np.uint8), gt, float(v)))
+        outcomes.append({"visible_fraction": float(v), "detected": d.detected,
+                         "box_error_px": (d.box_xyxy - gt).tolist() if d.detected else None})
+    fitted = calibrate(outcomes, score_threshold=0.9)
+    v = np.linspace(0.05, 0.95, 10)
+    assert np.max(np.abs(fitted.detection_probability(v) - paper_detection_curve()(v))) < 0.12
+    assert np.all(np.diff(fitted.detection_probability.y) >= 0)
+    s = fitted.box_sigma_px(np.array([0.25, 0.55, 0.85]))
+    np.testing.assert_allclose(s, 2.0 * (1 - np.array([0.25, 0.55, 0.85])), atol=0.2)
+    assert fitted.always_detect_first_frame is False
+
+
+def test_coco_ap_is_one_for_perfect_predictions_and_zero_for_none():
+    gt = {"images": [{"id": i, "width": 64, "height": 64} for i in range(4)],
+          "annotations": [{"id": i + 1, "image_id": i, "bbox": [10 + i, 10, 11, 11], "area": 121, "iscrowd": 0,
+                           "category_id": 1} for i in range(3)],  # image 3 is a negative
+          "categories": [{"id": 1, "name": "cube"}]}
+    perfect = [{"image_id": i, "boxes": np.array([[10 + i, 10, 21 + i, 21]], float), "scores": np.array([0.99])}
+               for i in range(3)] + [{"image_id": 3, "boxes": np.zeros((0, 4)), "scores": np.zeros(0)}]
+    assert coco_ap(gt, perfect)["AP50"] == 1.0
+    assert coco_ap(gt, [])["AP50"] == 0.0
+    shifted = [{"image_id": i, "boxes": np.array([[30, 30, 41, 41]], float), "scores": np.array([0.99])} for i in range(3)]
+    assert coco_ap(gt, shifted)["AP50"] == 0.0
+
+
+def test_lr_schedule_warms_up_and_steps_after_heads_only():
+    cfg = TrainConfig(epochs=10, lr=1e-3, schedule="step", heads_only_epochs=5, lr_after_heads=1e-4, warmup_iters=10)
+    assert lr_at(cfg, 0, 100) < 1e-5 and abs(lr_at(cfg, 10, 100) - 1e-3) < 1e-12
+    assert lr_at(cfg, 499, 100) == 1e-3 and lr_at(cfg, 500, 100) == 1e-4
+    cos = TrainConfig(epochs=2, lr=1e-3, warmup_iters=0)
+    assert lr_at(cos, 0, 10) == 1e-3 and lr_at(cos, 20, 10) < 1e-12

@@ -1,0 +1,189 @@
+import pickle
+
+import numpy as np
+import pytest
+import torch
+import torchvision
+
+from perception.detector import Detector, Frame
+from perception.frcnn import (
+    DetectorModelConfig, FasterRCNNDetector, WeightsError, build_model, detectron2_model_config,
+    detectron2_to_torchvision, load_pretrained,
+    read_weights_file,
+)
+
+torch.set_num_threads(2)
+
+
+def _batch(n=2, size=64):
+    g = torch.Generator().manual_seed(0)
+    images = [torch.rand(3, size, size, generator=g) for _ in range(n)]
+    targets = [{"boxes": torch.tensor([[20.0, 22.0, 31.0, 33.0]]), "labels": torch.tensor([1])} for _ in range(n - 1)]
+    targets.append({"boxes": torch.zeros((0, 4)), "labels": torch.zeros((0,), dtype=torch.int64)})  # a negative
+    return images, targets
+
+
+def _one_step(cfg):
+    model = build_model(cfg)
+    model.train()
+    images, targets = _batch()
+    losses = model(images, targets)
+    loss = sum(losses.values())
+    assert torch.isfinite(loss)
+    loss.backward()
+    grads = [p.grad for p in model.parameters() if p.requires_grad and p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)
+    return model
+
+
+@pytest.mark.parametrize("preset", ["smoke", "cpu"])
+def test_presets_build_and_take_a_training_step(preset):
+    from pipelines.detector import PRESET_CONFIGS
+
+    _one_step(PRESET_CONFIGS[preset].model)
+
+
+def test_paper_preset_resnet101_builds_and_takes_a_training_step():
+    from pipelines.detector import PRESET_CONFIGS
+
+    cfg = PRESET_CONFIGS["paper"].model
+    assert cfg.backbone == "resnet101" and cfg.internal_size_px == 256
+    model = _one_step(cfg)
+    # anchors of 4 / 8 / 16 px at 64 px are 16 / 32 / 64 at the internal 256 px
+    assert model.rpn.anchor_generator.sizes[:3] == ((16.0,), (32.0,), (64.0,))
+
+
+def test_scratch_models_have_trainable_batch_norm():
+    model = build_model(DetectorModelConfig(backbone="resnet18", pretrained=False))
+    assert isinstance(model.backbone.body.bn1, torch.nn.BatchNorm2d)
+    pre = build_model(DetectorModelConfig(backbone="resnet18", pretrained=True))
+    assert isinstance(pre.backbone.body.bn1, torchvision.ops.misc.FrozenBatchNorm2d)
+
+
+def test_imagenet_classification_weights_load_into_the_backbone(tmp_path):
+    net = torchvision.models.resnet18(weights=None)
+    path = tmp_path / "resnet18_imagenet.pth"
+    torch.save(net.state_dict(), path)
+    model = build_model(DetectorModelConfig(backbone="resnet18", pretrained=True))
+    info = load_pretrained(model, read_weights_file(path))
+    assert info["kind"] == "torchvision-classification"
+    torch.testing.assert_close(model.backbone.body.layer3[1].conv2.weight, net.layer3[1].conv2.weight)
+    torch.testing.assert_close(model.backbone.body.bn1.running_var, net.bn1.running_var)
+
+
+def test_detection_weights_load_everything_but_the_predictor(tmp_path):
+    cfg = DetectorModelConfig(backbone="resnet18", pretrained=True)
+    source = build_model(cfg)
+    path = tmp_path / "det.pth"
+    torch.save({"model": source.state_dict()}, path)
+    model = build_model(cfg)
+    load_pretrained(model, read_weights_file(path))
+    for k, v in source.state_dict().items():
+        if not k.startswith("roi_heads.box_predictor"):
+            torch.testing.assert_close(model.state_dict()[k], v)
+    assert not torch.equal(model.roi_heads.box_predictor.cls_score.weight, source.roi_heads.box_predictor.cls_score.weight)
+
+
+def test_weights_of_another_backbone_are_refused_with_a_message(tmp_path):
+    path = tmp_path / "r18.pth"
+    torch.save(torchvision.models.resnet18(weights=None).state_dict(), path)
+    model = build_model(DetectorModelConfig(backbone="resnet34", pretrained=True))
+    with pytest.raises(WeightsError, match="does not match this backbone"):
+        load_pretrained(model, read_weights_file(path), source=str(path))
+    bigger = build_model(DetectorModelConfig(backbone="resnet18", pretrained=True))
+    path34 = tmp_path / "r34.pth"
+    torch.save(torchvision.models.resnet34(weights=None).state_dict(), path34)
+    with pytest.raises(WeightsError, match="in the file but not in the model"):
+        load_pretrained(bigger, read_weights_file(path34))  # same shapes, more blocks: still refused
+    with pytest.raises(WeightsError, match="not found"):
+        read_weights_file(tmp_path / "missing.pth")
+
+
+def _detectron2_state(model) -> dict[str, np.ndarray]:
+    """Write a torchvision ResNet-FPN Faster R-CNN's tensors under detectron2's names (its
+    model-zoo layout: backbone.bottom_up.resN.i.convK(.norm), shortcut, fpn_lateralN / fpn_outputN,
+    proposal_generator.rpn_head.*, roi_heads.box_head.fcN)."""
+    sd = {k: v.detach().numpy().copy() for k, v in model.state_dict().items()}
+    d2 = {}
+    stages = {"layer1": "res2", "layer2": "res3", "layer3": "res4", "layer4": "res5"}
+    for k, v in sd.items():
+        p = k.split(".")
+        if k.startswith("backbone.body.conv1"):
+            d2["backbone.bottom_up.stem.conv1.weight"] = v
+        elif k.startswith("backbone.body.bn1"):
+            d2[f"backbone.bottom_up.stem.conv1.norm.{p[-1]}"] = v
+        elif k.startswith("backbone.body.layer"):
+            res, block = stages[p[2]], p[3]
+            if p[4].startswith("conv"):
+                d2[f"backbone.bottom_up.{res}.{block}.{p[4]}.weight"] = v
+            elif p[4].startswith("bn"):
+                d2[f"backbone.bottom_up.{res}.{block}.conv{p[4][-1]}.norm.{p[-1]}"] = v
+            elif p[4] == "downsample":
+                d2[f"backbone.bottom_up.{res}.{block}.shortcut." + ("weight" if p[5] == "0" else f"norm.{p[-1]}")] = v
+        elif k.startswith("backbone.fpn.inner_blocks"):
+            d2[f"backbone.fpn_lateral{int(p[3]) + 2}.{p[-1]}"] = v
+        elif k.startswith("backbone.fpn.layer_blocks"):
+            d2[f"backbone.fpn_output{int(p[3]) + 2}.{p[-1]}"] = v
+        elif k.startswith("rpn.head.conv"):
+            d2[f"proposal_generator.rpn_head.conv.{p[-1]}"] = v
+        elif k.startswith("rpn.head.cls_logits"):
+            d2[f"proposal_generator.rpn_head.objectness_logits.{p[-1]}"] = v
+        elif k.startswith("rpn.head.bbox_pred"):
+            d2[f"proposal_generator.rpn_head.anchor_deltas.{p[-1]}"] = v
+        elif k.startswith("roi_heads.box_head"):
+            d2[f"roi_heads.box_head.{p[2]}.{p[3]}"] = v
+    d2["roi_heads.box_predictor.cls_score.weight"] = np.zeros((81, 1024), np.float32)  # COCO: 80 + bg
+    return d2
+
+
+def test_detectron2_checkpoint_converts_to_torchvision_layout(tmp_path):
+    cfg = detectron2_model_config(DetectorModelConfig(backbone="resnet50", pretrained=True))
+    source = build_model(cfg)
+    with torch.no_grad():
+        for p in source.parameters():
+            p.normal_()
+    path = tmp_path / "model_final_r50_fpn.pkl"
+    with open(path, "wb") as f:
+        pickle.dump({"model": _detectron2_state(source), "__author__": "test"}, f)
+    model = build_model(cfg)
+    info = load_pretrained(model, read_weights_file(path), source=str(path))
+    assert info["kind"] == "torchvision-detection"
+    target = model.state_dict()
+    for k, v in source.state_dict().items():
+        if k == "backbone.body.conv1.weight":  # detectron2's stem reads BGR: channels flipped to RGB
+            torch.testing.assert_close(target[k], v.flip(1))
+        elif not k.startswith("roi_heads.box_predictor") and not k.endswith("num_batches_tracked"):
+            torch.testing.assert_close(target[k], v, msg=k)
+    # MSRA-style blocks: the stride sits in the first 1x1 conv
+    assert model.backbone.body.layer2[0].conv1.stride == (2, 2) and model.backbone.body.layer2[0].conv2.stride == (1, 1)
+
+
+def test_weights_pickle_that_runs_code_is_refused(tmp_path):
+    class Evil:
+        def __reduce__(self):
+            import os
+
+            return (os.getcwd, ())
+
+    path = tmp_path / "evil.pkl"
+    path.write_bytes(pickle.dumps({"model": {"x": Evil()}}))
+    with pytest.raises(pickle.UnpicklingError, match="refusing"):
+        read_weights_file(path)
+
+
+def test_converter_drops_mask_and_predictor_heads():
+    out = detectron2_to_torchvision({"roi_heads.mask_head.mask_fcn1.weight": np.zeros(3),
+                                     "roi_heads.box_predictor.bbox_pred.weight": np.zeros(3)})
+    assert out == {}
+
+
+def test_inference_class_satisfies_the_detector_protocol():
+    cfg = DetectorModelConfig(backbone="resnet18", input_scale=1, box_head_dim=64)
+    det = FasterRCNNDetector(build_model(cfg), cfg, score_threshold=1.0)
+    assert isinstance(det, Detector)
+    image = np.zeros((64, 64, 3), np.uint8)
+    d = det.detect(Frame(image))
+    assert not d.detected and d.box_xyxy is None  # nothing scores >= 1.0
+    assert len(det.detect_batch(np.stack([image, image]))) == 2
+    with pytest.raises(ValueError, match="64px images"):
+        det.detect(Frame(np.zeros((32, 32, 3), np.uint8)))
