@@ -132,6 +132,12 @@ def predict(model, dataset, batch_size: int = 32, on_batch: Callable[[int], None
     return out
 
 
+def evaluate(model, dataset, coco_gt_dict: dict, batch_size: int = 32) -> tuple[dict, list[dict]]:
+    """torchvision-references shape: predictions on ``dataset`` and their COCO AP / AP50 / AP75."""
+    predictions = predict(model, dataset, batch_size)
+    return coco_ap(coco_gt_dict, predictions), predictions
+
+
 def coco_results(predictions: list[dict]) -> list[dict]:
     res = []
     for p in predictions:

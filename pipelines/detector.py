@@ -221,10 +221,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.backbone:
         model_cfg = replace(model_cfg, backbone=args.backbone)
     pretrained = bool(args.weights or args.torchvision_coco)
+    if pretrained:
+        # torchvision's 1024-wide box head, so a COCO detection file fills it too
+        model_cfg = replace(model_cfg, box_head_dim=1024)
     if pretrained != model_cfg.pretrained:
         model_cfg = replace(model_cfg, pretrained=pretrained)
         if not pretrained:
             train_cfg = replace(train_cfg, heads_only_epochs=0)
+    if args.preset == "paper" and not pretrained:
+        print("warning: the paper preset's init is a COCO-pretrained ResNet-101 FPN; without --weights it trains "
+              "from scratch (see README, 'Detector weights')", file=sys.stderr)
     if args.weights and is_detectron2_file(args.weights):
         model_cfg = detectron2_model_config(model_cfg)
     if args.epochs:

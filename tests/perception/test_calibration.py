@@ -52,3 +52,23 @@ def test_lr_schedule_warms_up_and_steps_after_heads_only():
     assert lr_at(cfg, 499, 100) == 1e-3 and lr_at(cfg, 500, 100) == 1e-4
     cos = TrainConfig(epochs=2, lr=1e-3, warmup_iters=0)
     assert lr_at(cos, 0, 10) == 1e-3 and lr_at(cos, 20, 10) < 1e-12
+
+
+def test_non_finite_loss_stops_training_with_the_loss_values():
+    import pytest
+    import torch
+
+    from perception.detector_train import NonFiniteLossError, train_one_epoch
+
+    class Diverged(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.ones(1))
+
+        def forward(self, images, targets):
+            return {"loss_classifier": self.w * float("nan"), "loss_box_reg": self.w * 0.5}
+
+    model = Diverged()
+    loader = [([torch.zeros(3, 8, 8)], [{}])]
+    with pytest.raises(NonFiniteLossError, match=r"loss_classifier=nan, loss_box_reg=0.5"):
+        train_one_epoch(model, torch.optim.SGD(model.parameters(), lr=0.1), loader, TrainConfig(warmup_iters=0), 0, 0, 1)

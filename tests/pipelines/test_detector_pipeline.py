@@ -55,3 +55,15 @@ def test_smoke_detector_run_trains_resumes_and_writes_its_products(tmp_path):
     SimulatedDetectorParams.from_json(tmp_path / "det" / "calibration.json")
     for f in ("detection_rate_vs_v.png", "predictions.png", "last.pt"):
         assert (tmp_path / "det" / f).stat().st_size > 0
+
+
+def test_empty_training_split_is_refused(tmp_path, capsys):
+    cfg = DatasetConfig(n_train=2, n_val=1)
+    generate(cfg, tmp_path, workers=1)
+    finalize(cfg, tmp_path, {})
+    path = tmp_path / "annotations" / "instances_train.json"
+    coco = json.loads(path.read_text())
+    coco["images"], coco["annotations"] = [], []
+    path.write_text(json.dumps(coco))
+    assert stage.main(["--preset", "smoke", "--dataset", str(tmp_path), "--out", str(tmp_path / "det")]) == 2
+    assert "empty training split" in capsys.readouterr().err
