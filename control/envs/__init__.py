@@ -8,7 +8,12 @@ from gymnasium.envs.registration import register, registry
 
 from control.envs.push_env import CAMERA_MODES, OBSERVATION_FIELDS, OccludedPushEnv, PushEnvConfig
 
-ENV_IDS = {"OccludedPush-v0": dict(with_distractors=False), "OccludedPushDistractors-v0": dict(with_distractors=True)}
+ENV_IDS = {
+    "OccludedPush-v0": dict(with_distractors=False),
+    "OccludedPushDistractors-v0": dict(with_distractors=True),
+    # the learner's proof setting: true cube xy observed, no image
+    "OccludedPushState-v0": dict(with_distractors=False, state_only=True),
+}
 
 for _id, _kwargs in ENV_IDS.items():
     if _id not in registry:

@@ -18,7 +18,7 @@ from gymnasium import spaces
 from control.sim import ConfigError, PushWorld, WorldConfig, sample_scene
 from perception.boxes import box_centre
 from perception.camera import lift_to_plane
-from perception.detector import Detector, Frame, SimulatedDetector
+from perception.detector import Detection, Detector, Frame, SimulatedDetector
 
 CAMERA_MODES = ("static", "active", "random")
 
@@ -31,6 +31,9 @@ class PushEnvConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
     with_distractors: bool = False
     """Distractor scenes (each slot present with world.distractor_probability) or none."""
+    state_only: bool = False
+    """The learner's proof setting: the TRUE cube xy is observed as ô and no image is rendered
+    (the observation has no 'image' key)."""
     camera_mode: str = "active"
     """'static': camera action ignored (zero); 'active': executed as given; 'random': the
     executed camera action is uniform in [-1, 1]^2 whatever the agent outputs."""
@@ -110,14 +113,15 @@ class OccludedPushEnv(gym.Env):
         obs_high = np.array([*w.workspace_high, *self._table_high, *cam_hi, 1.0], dtype=np.float32)
         # The cube can be pushed off the table edge; 0.5 m around the table bounds where it can land.
         goal_low, goal_high = (self._table_low - 0.5).astype(np.float32), (self._table_high + 0.5).astype(np.float32)
-        self.observation_space = spaces.Dict(
-            {
-                "observation": spaces.Box(obs_low, obs_high, dtype=np.float32),
-                "image": spaces.Box(0, 255, shape=(n, n, 3), dtype=np.uint8),
-                "achieved_goal": spaces.Box(goal_low, goal_high, dtype=np.float32),
-                "desired_goal": spaces.Box(goal_low, goal_high, dtype=np.float32),
-            }
-        )
+        obs_spaces = {
+            "observation": spaces.Box(obs_low, obs_high, dtype=np.float32),
+            "image": spaces.Box(0, 255, shape=(n, n, 3), dtype=np.uint8),
+            "achieved_goal": spaces.Box(goal_low, goal_high, dtype=np.float32),
+            "desired_goal": spaces.Box(goal_low, goal_high, dtype=np.float32),
+        }
+        if self.config.state_only:
+            del obs_spaces["image"]
+        self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._steps = 0
         self._estimate: np.ndarray | None = None
@@ -199,11 +203,15 @@ class OccludedPushEnv(gym.Env):
 
     def _observe(self, executed_camera_action: np.ndarray):
         world, cfg = self.world, self.config
-        image = world.render_rgb()
         view = world.cube_view()
-        det = self.detector.detect(Frame(image, view.amodal_box_xyxy, view.visible_fraction))
-        detected = False
-        if det.detected and det.box_xyxy is not None:
+        if cfg.state_only:
+            image, det = None, Detection(True, None, 1.0)
+            self._estimate, detected = world.cube_xy, True
+        else:
+            image = world.render_rgb()
+            det = self.detector.detect(Frame(image, view.amodal_box_xyxy, view.visible_fraction))
+            detected = False
+        if not cfg.state_only and det.detected and det.box_xyxy is not None:
             point = lift_to_plane(box_centre(det.box_xyxy), world.camera_pose(), world.intrinsics,
                                   cfg.world.table_top_z + cfg.lift_plane_height_m)
             if np.all(np.isfinite(point)):
@@ -222,6 +230,8 @@ class OccludedPushEnv(gym.Env):
             "achieved_goal": cube.astype(np.float32),
             "desired_goal": goal.astype(np.float32),
         }
+        if cfg.state_only:
+            del obs["image"]
         info = {
             "is_success": bool(np.linalg.norm(cube - goal) < cfg.success_radius_m),
             "visible_fraction": float(view.visible_fraction),

@@ -238,3 +238,14 @@ def test_visibility_reward_is_added_when_detected():
     _, r, term, _, info = e.step(np.zeros(4))
     assert r == pytest.approx(-1.0 + 0.25 * info["detected"])
     e.close()
+
+
+def test_state_only_setting_observes_the_true_cube_and_no_image():
+    e = gym.make("OccludedPushState-v0").unwrapped
+    check_env(e, skip_render_check=True)
+    obs, info = e.reset(seed=0)
+    assert "image" not in obs
+    np.testing.assert_allclose(obs["observation"][2:4], obs["achieved_goal"], atol=1e-6)
+    obs, *_ = e.step(np.array([0.5, 0.5, 0.0, 0.0]))
+    np.testing.assert_allclose(obs["observation"][2:4], obs["achieved_goal"], atol=1e-6)
+    e.close()

@@ -1,0 +1,115 @@
+"""Configuration of the learner (TASK_SPEC "Agents" and "DDPG + HER"). Every number is a field.
+
+The learner knows nothing about the pushing env: which slices of the observation vector are the
+gripper, the object estimate and the camera is told by an ``ObservationLayout`` (the pipeline
+builds it from the env's field list); without one, the vector is used as it is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+
+class AgentConfigError(ValueError):
+    """A learner configuration value is unknown, out of range or inconsistent."""
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Index ranges [start, stop) of the observation vector's parts, and the action's."""
+
+    gripper: tuple[int, int] = (0, 2)
+    estimate: tuple[int, int] = (2, 4)
+    camera: tuple[int, int] = (4, 6)
+    gripper_action: tuple[int, int] = (0, 2)
+    camera_action: tuple[int, int] = (2, 4)
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    architecture: str = "cam-active-abstr"
+    """One of control.agents.networks.ARCHITECTURES."""
+    hidden: int = 64
+    """Width of every fully connected layer (paper: 64)."""
+    n_layers: int = 3
+    """Fully connected layers of the actor trunk (paper: 3)."""
+    cnn_channels: tuple[int, int, int] = (16, 32, 64)
+    cnn_kernels: tuple[int, int, int] = (4, 4, 4)
+    cnn_strides: tuple[int, int, int] = (2, 2, 4)
+    image_embedding: int = 64
+    batch_norm: str = "train_eval"
+    """'train_eval': batch statistics in updates, running statistics when acting and in targets;
+    'always_batch': batch statistics everywhere (the original TF code)."""
+    camera_override: str | None = None
+    """None: the architecture decides; 'zero': camera action forced to zero (the curriculum's
+    static-camera pretraining of an active agent)."""
+
+    def __post_init__(self) -> None:
+        from control.agents.networks import ARCHITECTURES
+
+        if self.architecture not in ARCHITECTURES:
+            raise AgentConfigError(f"unknown architecture {self.architecture!r}; choose one of {sorted(ARCHITECTURES)}")
+        if self.hidden < 1 or self.n_layers < 1:
+            raise AgentConfigError("hidden and n_layers must be >= 1")
+        if self.batch_norm not in ("train_eval", "always_batch"):
+            raise AgentConfigError(f"batch_norm must be 'train_eval' or 'always_batch', got {self.batch_norm!r}")
+        if self.camera_override not in (None, "zero"):
+            raise AgentConfigError(f"camera_override must be None or 'zero', got {self.camera_override!r}")
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    batch_size: int = 128
+    gamma: float = 0.98
+    tau: float = 0.05
+    """Soft target update after every gradient step: target <- (1 - tau) target + tau online."""
+    target_clip: tuple[float, float] | None = (-50.0, 0.0)
+    """TD targets clipped to this range; (-1/(1-gamma), 0) for rewards -1/0 (the pipeline sets it)."""
+    action_l2: float = 1.0
+    """Actor loss: -Q + action_l2 * mean(pre-tanh^2)."""
+    random_eps: float = 0.2
+    """Probability of a uniformly random action while collecting."""
+    noise_std: float = 0.01
+    """Gaussian exploration noise on the policy's action (original: 0.01; baselines 0.2)."""
+    norm_std_floor: float = 0.1
+    norm_clip: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.gamma < 1:
+            raise AgentConfigError(f"gamma must be in (0, 1), got {self.gamma}")
+        if not 0 < self.tau <= 1:
+            raise AgentConfigError(f"tau must be in (0, 1], got {self.tau}")
+        if self.batch_size < 1:
+            raise AgentConfigError("batch_size must be >= 1")
+        if not 0 <= self.random_eps <= 1 or self.noise_std < 0:
+            raise AgentConfigError("random_eps must be in [0, 1] and noise_std >= 0")
+
+
+@dataclass(frozen=True)
+class HERConfig:
+    strategy: str = "future"
+    """'future' (relabel with an achieved goal later in the episode), 'final' (the episode's last),
+    or 'none'."""
+    k: int = 4
+    """Relabelled goals per real one: a fraction k / (k + 1) of sampled transitions is relabelled."""
+    capacity_transitions: int = 100_000
+    info_keys: tuple[str, ...] = ()
+    """Info fields stored per step that compute_reward needs (e.g. 'detected' for the visibility reward)."""
+
+    def __post_init__(self) -> None:
+        if self.strategy not in ("future", "final", "none"):
+            raise AgentConfigError(f"HER strategy must be 'future', 'final' or 'none', got {self.strategy!r}")
+        if self.k < 0:
+            raise AgentConfigError("HER k must be >= 0")
+        if self.capacity_transitions < 1:
+            raise AgentConfigError("capacity_transitions must be >= 1")
+
+    @property
+    def relabel_fraction(self) -> float:
+        return 0.0 if self.strategy == "none" else self.k / (self.k + 1)
+
+
+def to_dict(cfg) -> dict:
+    return asdict(cfg)

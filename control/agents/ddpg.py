@@ -1,0 +1,204 @@
+"""DDPG (Lillicrap et al.) with the original's choices: target networks updated softly after
+every gradient step, TD targets clipped, an L2 penalty on the actor's pre-tanh outputs,
+epsilon-random + Gaussian exploration, running normalisation of the vector features."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict
+
+import numpy as np
+import torch
+from torch import nn
+
+from control.agents.config import AgentConfig, AgentConfigError, DDPGConfig, ObservationLayout
+from control.agents.networks import ARCHITECTURES, Actor, Critic, feature_dim, vector_features
+from control.agents.replay import Batch, Normalizer
+
+
+class NonFiniteLossError(RuntimeError):
+    """An update produced NaN/inf: training stops with the values."""
+
+
+class DDPGAgent:
+    def __init__(self, agent_cfg: AgentConfig, ddpg_cfg: DDPGConfig, obs_dim: int, goal_dim: int, action_dim: int,
+                 layout: ObservationLayout | None, image_shape: tuple[int, ...] | None, seed: int = 0):
+        self.cfg, self.ddpg, self.layout = agent_cfg, ddpg_cfg, layout
+        self.spec = ARCHITECTURES[agent_cfg.architecture]
+        if self.spec.image and image_shape is None:
+            raise AgentConfigError(f"architecture {agent_cfg.architecture} needs images; the env gives none "
+                                   f"(use 'state' on a state-only env)")
+        if self.spec.features != "plain" and layout is None:
+            raise AgentConfigError(f"architecture {agent_cfg.architecture} needs an ObservationLayout")
+        self.dims = {"obs": obs_dim, "goal": goal_dim, "action": action_dim, "image": list(image_shape or [])}
+        torch.manual_seed(seed)
+        in_dim = feature_dim(self.spec.features, obs_dim, goal_dim, layout)
+        self.actor = Actor(self.spec, agent_cfg, in_dim, action_dim, layout)
+        self.critic = Critic(self.spec, agent_cfg, in_dim, action_dim)
+        self.actor_target, self.critic_target = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
+        for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
+            p.requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=ddpg_cfg.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=ddpg_cfg.critic_lr)
+        self.normalizer = Normalizer(in_dim, ddpg_cfg.norm_std_floor, ddpg_cfg.norm_clip)
+        self.rng = np.random.default_rng(seed)
+        self.updates = 0
+        self.channels_last = False
+
+    # ------------------------------------------------------------------ features and actions
+    def raw_features(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return vector_features(self.spec.features, torch.as_tensor(obs, dtype=torch.float32),
+                                   torch.as_tensor(goal, dtype=torch.float32), self.layout).numpy()
+
+    def _vec(self, obs, goal) -> torch.Tensor:
+        x = vector_features(self.spec.features, torch.as_tensor(obs, dtype=torch.float32),
+                            torch.as_tensor(goal, dtype=torch.float32), self.layout)
+        mean = torch.as_tensor(self.normalizer.mean, dtype=torch.float32)
+        std = torch.as_tensor(self.normalizer.std, dtype=torch.float32)
+        c = self.ddpg.norm_clip
+        return ((x - mean) / std).clamp(-c, c)
+
+    def _image(self, image) -> torch.Tensor | None:
+        if not self.spec.image or image is None:
+            return None
+        t = torch.as_tensor(image)
+        return t.contiguous(memory_format=torch.channels_last) if self.channels_last and t.dim() == 4 else t
+
+    @property
+    def camera_mode(self) -> str:
+        return "zero" if self.cfg.camera_override == "zero" else self.spec.camera
+
+    def _assemble(self, grip_pre: torch.Tensor, cam_pre: torch.Tensor | None, camera_fill: torch.Tensor | None) -> torch.Tensor:
+        """The env's action from the heads' pre-tanh outputs and the camera policy."""
+        if self.spec.actor == "plain":
+            return torch.tanh(grip_pre)
+        B, A = grip_pre.shape[0], self.dims["action"]
+        g0, g1 = self.layout.gripper_action
+        c0, c1 = self.layout.camera_action
+        parts = torch.zeros(B, A)
+        parts = parts.index_copy(1, torch.arange(g0, g1), torch.tanh(grip_pre))
+        if self.camera_mode == "learned" and cam_pre is not None:
+            cam = torch.tanh(cam_pre)
+        elif self.camera_mode == "random" and camera_fill is not None:
+            cam = camera_fill
+        else:
+            cam = torch.zeros(B, c1 - c0)
+        return parts.index_copy(1, torch.arange(c0, c1), cam)
+
+    def _pretanh_l2(self, grip_pre, cam_pre) -> torch.Tensor:
+        sq = [grip_pre.pow(2)]
+        if cam_pre is not None and self.camera_mode == "learned":
+            sq.append(cam_pre.pow(2))
+        return torch.cat(sq, dim=-1).mean()
+
+    def _random_camera(self, n: int) -> torch.Tensor | None:
+        if self.camera_mode != "random":
+            return None
+        c0, c1 = self.layout.camera_action
+        return torch.as_tensor(self.rng.uniform(-1, 1, (n, c1 - c0)), dtype=torch.float32)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, goal: np.ndarray, image: np.ndarray | None, explore: bool) -> np.ndarray:
+        """Actions for a batch of observations (deterministic when explore is False)."""
+        self.actor.train(self.cfg.batch_norm == "always_batch")
+        grip, cam = self.actor(self._vec(obs, goal), self._image(image))
+        a = self._assemble(grip, cam, self._random_camera(len(obs))).numpy().astype(np.float64)
+        if explore:
+            a = np.clip(a + self.ddpg.noise_std * self.rng.normal(size=a.shape), -1, 1)
+            rand = self.rng.uniform(size=len(a)) < self.ddpg.random_eps
+            a[rand] = self.rng.uniform(-1, 1, size=(int(rand.sum()), a.shape[1]))
+            if self.camera_mode == "zero" and self.layout is not None:
+                a[:, self.layout.camera_action[0] : self.layout.camera_action[1]] = 0.0
+        return a
+
+    # ------------------------------------------------------------------ learning
+    def update(self, batch: Batch) -> dict[str, float]:
+        d = self.ddpg
+        vec, next_vec = self._vec(batch.obs, batch.goal), self._vec(batch.next_obs, batch.goal)
+        img, next_img = self._image(batch.image), self._image(batch.next_image)
+        action = torch.as_tensor(batch.action, dtype=torch.float32)
+        reward = torch.as_tensor(batch.reward, dtype=torch.float32)
+        terminal = torch.as_tensor(batch.terminal, dtype=torch.float32)
+        targets_train = self.cfg.batch_norm == "always_batch"
+        with torch.no_grad():
+            self.actor_target.train(targets_train)
+            self.critic_target.train(targets_train)
+            g, c = self.actor_target(next_vec, next_img)
+            next_action = self._assemble(g, c, self._random_camera(len(reward)))
+            y = reward + d.gamma * (1.0 - terminal) * self.critic_target(next_vec, next_img, next_action)
+            if d.target_clip is not None:
+                y = y.clamp(*d.target_clip)
+        self.critic.train()
+        embedding = self.critic.embed(img)
+        q = self.critic(vec, img, action, embedding=embedding)
+        critic_loss = (q - y).pow(2).mean()
+
+        self.actor.train()
+        g, c = self.actor(vec, img)
+        camera_fill = None
+        if self.camera_mode == "random" and self.layout is not None:
+            camera_fill = action[:, self.layout.camera_action[0] : self.layout.camera_action[1]]  # what was executed
+        pi = self._assemble(g, c, camera_fill)
+        # the critic's image embedding is reused (detached): one CNN pass per update for both losses
+        actor_loss = -self.critic(vec, img, pi, embedding=None if embedding is None else embedding.detach()).mean() \
+            + d.action_l2 * self._pretanh_l2(g, c)
+        values = {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
+                  "q_mean": float(q.detach().mean())}
+        if not all(np.isfinite(v) for v in values.values()):
+            raise NonFiniteLossError(f"non-finite DDPG losses after {self.updates} updates: {values}; "
+                                     f"lower the learning rates or check rewards/observations")
+        # both gradients from the same critic (before either step), each into its own network only
+        self.critic_opt.zero_grad(set_to_none=True)
+        self.actor_opt.zero_grad(set_to_none=True)
+        critic_loss.backward(inputs=list(self.critic.parameters()))
+        actor_loss.backward(inputs=list(self.actor.parameters()))
+        self.critic_opt.step()
+        self.actor_opt.step()
+        self._soft_update()
+        self.updates += 1
+        return values
+
+    @torch.no_grad()
+    def _soft_update(self) -> None:
+        tau = self.ddpg.tau
+        for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+            for p, tp in zip(net.parameters(), target.parameters()):
+                tp.mul_(1 - tau).add_(p, alpha=tau)
+            for b, tb in zip(net.buffers(), target.buffers()):
+                tb.copy_(b)  # batch-norm running statistics follow the online network
+
+    # ------------------------------------------------------------------ checkpoints
+    def identity(self) -> dict:
+        """What a checkpoint must match to load into this agent."""
+        return {"architecture": self.cfg.architecture, "dims": self.dims, "hidden": self.cfg.hidden,
+                "n_layers": self.cfg.n_layers, "features": self.spec.features}
+
+    def state_dict(self, optimizers: bool = True) -> dict:
+        s = {"identity": self.identity(), "agent_config": asdict(self.cfg), "ddpg_config": asdict(self.ddpg),
+             "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+             "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
+             "normalizer": self.normalizer.state(), "updates": self.updates}
+        if optimizers:
+            s["actor_opt"], s["critic_opt"] = self.actor_opt.state_dict(), self.critic_opt.state_dict()
+        return s
+
+    def load_state_dict(self, s: dict, optimizers: bool = True) -> None:
+        mine, theirs = self.identity(), s.get("identity", {})
+        # the camera policy may change along the curriculum (static-camera pretraining of an active
+        # agent): architecture and shapes must match
+        if mine != theirs:
+            diff = {k: (theirs.get(k), mine[k]) for k in mine if theirs.get(k) != mine[k]}
+            raise AgentConfigError(
+                f"checkpoint is of another agent: {diff} (checkpoint, this run). Use a checkpoint of the same "
+                f"architecture and observation size, or start without one"
+            )
+        self.actor.load_state_dict(s["actor"])
+        self.critic.load_state_dict(s["critic"])
+        self.actor_target.load_state_dict(s["actor_target"])
+        self.critic_target.load_state_dict(s["critic_target"])
+        self.normalizer.load_state(s["normalizer"])
+        if optimizers and "actor_opt" in s:
+            self.actor_opt.load_state_dict(s["actor_opt"])
+            self.critic_opt.load_state_dict(s["critic_opt"])
+            self.updates = int(s.get("updates", 0))

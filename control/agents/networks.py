@@ -1,0 +1,144 @@
+"""Actor and critic networks of the paper (Sec. 3, Fig. 1), split into a features function,
+an image encoder and heads, so that a new architecture is one entry in ``ARCHITECTURES``.
+
+Vector features are computed from (observation, goal) inside the agent, never stored baked in,
+so HER relabelling is correct by construction (DESIGN.md):
+  object-centric (paper Eq. oc): [h - ô, g - ô, camera xy];  absolute (Eq. fc): [h, ô, g, camera xy];
+  no-estimate (cam-static-image): [h, g, camera xy];  plain: [observation, g] (any goal env).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from control.agents.config import AgentConfig, ObservationLayout
+
+
+@dataclass(frozen=True)
+class ArchSpec:
+    features: str
+    """'object_centric', 'absolute', 'no_estimate' or 'plain'."""
+    image: bool
+    """Does the network see the image at all (actor and critic)?"""
+    actor: str
+    """'full': image embedding added to the trunk, both heads see it; 'abstr': the gripper head
+    sees the vector trunk only, the camera head trunk + image; 'gripper': one gripper head
+    (trunk + image if image); 'plain': one head for the whole action."""
+    camera: str
+    """'learned', 'zero' (static camera) or 'random' (uniform random executed camera action)."""
+
+
+ARCHITECTURES: dict[str, ArchSpec] = {
+    "cam-active-full": ArchSpec("object_centric", True, "full", "learned"),
+    "cam-active-abstr": ArchSpec("object_centric", True, "abstr", "learned"),
+    "cam-static": ArchSpec("object_centric", True, "gripper", "zero"),
+    "cam-static-absolute": ArchSpec("absolute", True, "gripper", "zero"),
+    "cam-static-image": ArchSpec("no_estimate", True, "gripper", "zero"),
+    "cam-random": ArchSpec("object_centric", True, "gripper", "random"),
+    # beyond the paper: no image, one MLP (the learner's proof on state, or any goal env)
+    "state": ArchSpec("object_centric", False, "plain", "learned"),
+    "state-plain": ArchSpec("plain", False, "plain", "learned"),
+}
+
+
+def vector_features(kind: str, obs: torch.Tensor, goal: torch.Tensor, layout: ObservationLayout | None) -> torch.Tensor:
+    if kind == "plain" or layout is None:
+        return torch.cat([obs, goal], dim=-1)
+    h = obs[..., layout.gripper[0] : layout.gripper[1]]
+    o = obs[..., layout.estimate[0] : layout.estimate[1]]
+    c = obs[..., layout.camera[0] : layout.camera[1]]
+    if kind == "object_centric":
+        return torch.cat([h - o, goal - o, c], dim=-1)
+    if kind == "absolute":
+        return torch.cat([h, o, goal, c], dim=-1)
+    if kind == "no_estimate":
+        return torch.cat([h, goal, c], dim=-1)
+    raise ValueError(f"unknown features {kind!r}")
+
+
+def feature_dim(kind: str, obs_dim: int, goal_dim: int, layout: ObservationLayout | None) -> int:
+    return int(vector_features(kind, torch.zeros(1, obs_dim), torch.zeros(1, goal_dim), layout).shape[-1])
+
+
+def fc(n_in: int, n_out: int) -> nn.Sequential:
+    """Fully connected + layer norm + ReLU (TASK_SPEC)."""
+    return nn.Sequential(nn.Linear(n_in, n_out), nn.LayerNorm(n_out), nn.ReLU())
+
+
+class ImageEncoder(nn.Module):
+    """64x64x3 -> conv 16, 32, 64 (4x4, strides 2, 2, 4, 'same'), batch norm + ReLU each ->
+    global average pool -> linear 64."""
+
+    def __init__(self, cfg: AgentConfig, out_dim: int):
+        super().__init__()
+        layers, c_in = [], 3
+        for c, k, s in zip(cfg.cnn_channels, cfg.cnn_kernels, cfg.cnn_strides):
+            # 'same' for even kernels: total padding k - s, split evenly (exact for 64 px)
+            layers += [nn.Conv2d(c_in, c, k, stride=s, padding=(k - s) // 2), nn.BatchNorm2d(c), nn.ReLU()]
+            c_in = c
+        self.conv = nn.Sequential(*layers)
+        self.out = nn.Linear(c_in, out_dim)
+
+    def forward(self, image_uint8: torch.Tensor) -> torch.Tensor:
+        x = image_uint8.permute(0, 3, 1, 2).float().div(255.0)
+        return self.out(self.conv(x).mean(dim=(2, 3)))
+
+
+class Actor(nn.Module):
+    def __init__(self, spec: ArchSpec, cfg: AgentConfig, in_dim: int, action_dim: int, layout: ObservationLayout | None):
+        super().__init__()
+        self.spec, H = spec, cfg.hidden
+        self.encoder = ImageEncoder(cfg, H) if spec.image else None
+        self.first = fc(in_dim, H)
+        self.trunk = nn.Sequential(*[fc(H, H) for _ in range(cfg.n_layers - 1)])
+        if spec.actor == "plain":
+            self.head = nn.Linear(H, action_dim)
+        else:
+            g = layout.gripper_action if layout else (0, 2)
+            self.gripper_head = nn.Linear(H, g[1] - g[0])
+            if spec.actor in ("full", "abstr"):
+                c = layout.camera_action if layout else (2, 4)
+                self.camera_branch = fc(H, H) if spec.actor == "abstr" else nn.Identity()
+                self.camera_head = nn.Linear(H, c[1] - c[0])
+
+    def forward(self, vec: torch.Tensor, image: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Pre-tanh outputs: (gripper or whole action, camera or None)."""
+        emb = self.encoder(image) if self.encoder is not None else None
+        x = self.first(vec)
+        if emb is not None and self.spec.actor in ("full", "gripper"):
+            x = x + emb  # element-wise addition of the image embedding (paper Fig. 1)
+        x = self.trunk(x)
+        if self.spec.actor == "plain":
+            return self.head(x), None
+        grip = self.gripper_head(x)
+        if self.spec.actor == "full":
+            return grip, self.camera_head(x)
+        if self.spec.actor == "abstr":
+            return grip, self.camera_head(self.camera_branch(x + emb))
+        return grip, None
+
+
+class Critic(nn.Module):
+    """vector -> FC (+ image embedding); action -> its own FC; concatenate -> 2 x FC -> Q."""
+
+    def __init__(self, spec: ArchSpec, cfg: AgentConfig, in_dim: int, action_dim: int):
+        super().__init__()
+        H = cfg.hidden
+        self.encoder = ImageEncoder(cfg, H) if spec.image else None
+        self.state = fc(in_dim, H)
+        self.action = fc(action_dim, H)
+        self.body = nn.Sequential(fc(2 * H, H), fc(H, H), nn.Linear(H, 1))
+
+    def embed(self, image: torch.Tensor | None) -> torch.Tensor | None:
+        return self.encoder(image) if self.encoder is not None else None
+
+    def forward(self, vec: torch.Tensor, image: torch.Tensor | None, action: torch.Tensor,
+                embedding: torch.Tensor | None = None) -> torch.Tensor:
+        """``embedding``: the image's embedding when already computed (one CNN pass per update)."""
+        s = self.state(vec)
+        if self.encoder is not None:
+            s = s + (embedding if embedding is not None else self.encoder(image))
+        return self.body(torch.cat([s, self.action(action)], dim=-1)).squeeze(-1)

@@ -1,0 +1,183 @@
+"""Hindsight Experience Replay over whole episodes.
+
+Each episode is stored once: observations, achieved goals and images at steps 0..T (the next
+observation of step t is index t + 1, never a copy), actions, desired goals and the info fields
+the reward needs at steps 0..T-1. Goals are relabelled at sampling time ('future' or 'final');
+rewards and terminals of relabelled goals come from the env's own vectorised
+``compute_reward`` / ``compute_terminated``. A transition that reaches its goal is terminal; a
+time-out bootstraps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from control.agents.config import HERConfig
+
+
+class Batch(NamedTuple):
+    obs: np.ndarray
+    next_obs: np.ndarray
+    image: np.ndarray | None
+    next_image: np.ndarray | None
+    goal: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    terminal: np.ndarray
+
+
+@dataclass
+class Episode:
+    """One episode as collected: obs/achieved/images have length + 1 entries."""
+
+    obs: np.ndarray
+    achieved_goal: np.ndarray
+    desired_goal: np.ndarray
+    action: np.ndarray
+    info: dict[str, np.ndarray]
+    image: np.ndarray | None = None
+
+    @property
+    def length(self) -> int:
+        return len(self.action)
+
+
+class EpisodeReplay:
+    def __init__(self, cfg: HERConfig, max_episode_steps: int, obs_dim: int, goal_dim: int, action_dim: int,
+                 image_shape: tuple[int, ...] | None, batch_size: int):
+        self.cfg, self.T = cfg, max_episode_steps
+        self.capacity = max(1, cfg.capacity_transitions // max_episode_steps)
+        if self.capacity * max_episode_steps < batch_size:
+            from control.agents.config import AgentConfigError
+
+            raise AgentConfigError(
+                f"replay capacity {cfg.capacity_transitions} transitions is smaller than one batch ({batch_size}); "
+                f"raise capacity_transitions"
+            )
+        E, T = self.capacity, max_episode_steps
+        self.obs = np.zeros((E, T + 1, obs_dim), np.float32)
+        self.ag = np.zeros((E, T + 1, goal_dim), np.float32)
+        self.goal = np.zeros((E, T, goal_dim), np.float32)
+        self.action = np.zeros((E, T, action_dim), np.float32)
+        self.info = {k: np.zeros((E, T), np.float32) for k in cfg.info_keys}
+        self.image = np.zeros((E, T + 1, *image_shape), np.uint8) if image_shape else None
+        self.length = np.zeros(E, np.int64)
+        self.n_episodes = 0  # stored now
+        self.next = 0
+        self.total_episodes = 0
+
+    def memory_bytes(self) -> int:
+        arrays = [self.obs, self.ag, self.goal, self.action, self.length, *self.info.values()]
+        if self.image is not None:
+            arrays.append(self.image)
+        return int(sum(a.nbytes for a in arrays))
+
+    def describe(self) -> str:
+        return (f"HER replay: {self.capacity} episodes x {self.T} steps = {self.capacity * self.T} transitions, "
+                f"{self.memory_bytes() / 2**20:.0f} MiB" + (" (images stored once per step, uint8)" if self.image is not None else ""))
+
+    @property
+    def n_transitions(self) -> int:
+        return int(self.length[: self.n_episodes].sum())
+
+    def add(self, ep: Episode) -> None:
+        i, n = self.next, ep.length
+        if not 1 <= n <= self.T:
+            raise ValueError(f"episode of length {n}; expected 1..{self.T}")
+        self.obs[i, : n + 1] = ep.obs
+        self.ag[i, : n + 1] = ep.achieved_goal
+        self.goal[i, :n] = ep.desired_goal
+        self.action[i, :n] = ep.action
+        for k in self.info:
+            if k not in ep.info:
+                raise KeyError(f"episode lacks info['{k}'] that the reward needs")
+            self.info[k][i, :n] = ep.info[k]
+        if self.image is not None:
+            self.image[i, : n + 1] = ep.image
+        self.length[i] = n
+        self.next = (i + 1) % self.capacity
+        self.n_episodes = min(self.n_episodes + 1, self.capacity)
+        self.total_episodes += 1
+
+    def sample(self, batch_size: int, rng: np.random.Generator, compute_reward: Callable, compute_terminated: Callable) -> Batch:
+        if self.n_episodes == 0:
+            raise RuntimeError("replay is empty: collect episodes before sampling")
+        lengths = self.length[: self.n_episodes]
+        # transitions uniformly: episodes weighted by length, then a step uniformly
+        e = rng.choice(self.n_episodes, size=batch_size, p=lengths / lengths.sum())
+        n = lengths[e]
+        t = (rng.uniform(size=batch_size) * n).astype(np.int64)
+        goal = self.goal[e, t].copy()
+        relabel = rng.uniform(size=batch_size) < self.cfg.relabel_fraction
+        if relabel.any():
+            if self.cfg.strategy == "future":
+                future = t + 1 + (rng.uniform(size=batch_size) * (n - t)).astype(np.int64)  # in [t+1, n]
+            else:
+                future = n
+            goal[relabel] = self.ag[e[relabel], future[relabel]]
+        next_ag = self.ag[e, t + 1]
+        info = {k: v[e, t] for k, v in self.info.items()}
+        reward = np.asarray(compute_reward(next_ag, goal, info), np.float32)
+        terminal = np.asarray(compute_terminated(next_ag, goal, info), np.float32)
+        return Batch(
+            obs=self.obs[e, t], next_obs=self.obs[e, t + 1],
+            image=None if self.image is None else self.image[e, t],
+            next_image=None if self.image is None else self.image[e, t + 1],
+            goal=goal, action=self.action[e, t], reward=reward, terminal=terminal,
+        )
+
+    # ------------------------------------------------------------------ persistence
+    def state(self) -> dict[str, np.ndarray]:
+        s = {"obs": self.obs, "ag": self.ag, "goal": self.goal, "action": self.action, "length": self.length,
+             "counters": np.array([self.n_episodes, self.next, self.total_episodes])}
+        s.update({f"info_{k}": v for k, v in self.info.items()})
+        if self.image is not None:
+            s["image"] = self.image
+        return s
+
+    def load_state(self, s: dict[str, np.ndarray]) -> None:
+        for name in ("obs", "ag", "goal", "action", "length"):
+            if s[name].shape != getattr(self, name).shape:
+                raise ValueError(f"saved replay has {name} of shape {s[name].shape}, expected {getattr(self, name).shape}")
+            getattr(self, name)[...] = s[name]
+        for k in self.info:
+            self.info[k][...] = s[f"info_{k}"]
+        if self.image is not None:
+            self.image[...] = s["image"]
+        self.n_episodes, self.next, self.total_episodes = (int(x) for x in s["counters"])
+
+
+class Normalizer:
+    """Running mean / std of vector features (float64 sums), std floored, output clipped."""
+
+    def __init__(self, dim: int, std_floor: float, clip: float):
+        self.sum = np.zeros(dim)
+        self.sumsq = np.zeros(dim)
+        self.count = 0
+        self.std_floor, self.clip = std_floor, clip
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, np.float64).reshape(-1, self.sum.size)
+        self.sum += x.sum(0)
+        self.sumsq += (x**2).sum(0)
+        self.count += len(x)
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.sum / max(self.count, 1)
+
+    @property
+    def std(self) -> np.ndarray:
+        var = self.sumsq / max(self.count, 1) - self.mean**2
+        return np.maximum(np.sqrt(np.maximum(var, 0)), self.std_floor)
+
+    def state(self) -> dict:
+        return {"sum": self.sum.tolist(), "sumsq": self.sumsq.tolist(), "count": self.count}
+
+    def load_state(self, s: dict) -> None:
+        if len(s["sum"]) != self.sum.size:
+            raise ValueError(f"normaliser of dimension {len(s['sum'])} cannot load into {self.sum.size}")
+        self.sum, self.sumsq, self.count = np.array(s["sum"]), np.array(s["sumsq"]), int(s["count"])

@@ -1,0 +1,308 @@
+"""The training loop: epochs of cycles (collect episodes with batched action selection over
+vectorised envs -> store them in HER replay -> gradient steps), a deterministic evaluation each
+epoch, CSV + TensorBoard logs against env steps and wall-clock, and an atomic checkpoint each
+epoch from which a killed run resumes.
+
+Works on any gymnasium goal env with Box observations: the env is given as a factory, and its
+``compute_reward`` / ``compute_terminated`` as callables.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from control.agents.config import AgentConfigError
+from control.agents.ddpg import DDPGAgent
+from control.agents.replay import Episode, EpisodeReplay
+
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    epochs: int = 50
+    cycles_per_epoch: int = 20
+    episodes_per_cycle: int = 40
+    """Collected in rounds of n_envs episodes run in lockstep (original: 800 env steps = 40 x 20)."""
+    updates_per_cycle: int = 40
+    n_envs: int = 2
+    vectorization: str = "async"
+    """'async' (one process per env: both cores collect) or 'sync'."""
+    eval_episodes: int = 20
+    eval_seed: int = 10_000
+    """Evaluation episodes use seeds eval_seed + i every epoch: the same scenes, comparable numbers."""
+    warmup_episodes: int = 0
+    """Uniformly random episodes before the first update."""
+    torch_threads: int = 2
+    checkpoint_replay: bool = True
+    """Save the replay with each checkpoint so a resumed run continues with its data."""
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "cycles_per_epoch", "episodes_per_cycle", "n_envs", "eval_episodes", "torch_threads"):
+            if getattr(self, name) < 1:
+                raise AgentConfigError(f"LoopConfig.{name} must be >= 1")
+        if self.vectorization not in ("async", "sync"):
+            raise AgentConfigError("vectorization must be 'async' or 'sync'")
+
+
+@dataclass
+class EpisodeStats:
+    success: list
+    returns: list
+    lengths: list
+    visible: list
+    detected: list
+
+    def summary(self) -> dict:
+        return {
+            "success_rate": float(np.mean(self.success)) if self.success else 0.0,
+            "return": float(np.mean(self.returns)) if self.returns else 0.0,
+            "episode_length": float(np.mean(self.lengths)) if self.lengths else 0.0,
+            "visible_fraction": float(np.mean(self.visible)) if self.visible else float("nan"),
+            "detection_rate": float(np.mean(self.detected)) if self.detected else float("nan"),
+        }
+
+
+def make_vector_env(make_env: Callable[[], gym.Env], n: int, mode: str) -> gym.vector.VectorEnv:
+    from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+
+    cls = AsyncVectorEnv if (mode == "async" and n > 1) else SyncVectorEnv
+    kwargs = {"autoreset_mode": AutoresetMode.SAME_STEP}
+    if cls is AsyncVectorEnv:
+        kwargs["context"] = "spawn"  # no GL / MuJoCo state inherited from the parent
+    return cls([make_env] * n, **kwargs)
+
+
+def _pick(tree, i: int):
+    return {k: v[i] for k, v in tree.items()}
+
+
+def run_episodes(envs: gym.vector.VectorEnv, agent: DDPGAgent | None, explore: bool, seeds: list[int] | None,
+                 info_keys: tuple[str, ...], rng: np.random.Generator) -> tuple[list[Episode], EpisodeStats]:
+    """One round: every env runs one episode in lockstep (envs that finish early wait).
+    ``agent=None`` acts uniformly at random."""
+    n = envs.num_envs
+    obs, _ = envs.reset(seed=seeds)
+    has_image = "image" in obs
+    rec = [{"obs": [obs["observation"][i]], "ag": [obs["achieved_goal"][i]], "goal": [], "action": [],
+            "img": [obs["image"][i]] if has_image else None, "info": {k: [] for k in info_keys},
+            "ret": 0.0, "success": False, "vis": [], "det": []} for i in range(n)]
+    done = np.zeros(n, bool)
+    action_dim = envs.single_action_space.shape[0]
+    while not done.all():
+        if agent is None:
+            actions = rng.uniform(-1, 1, (n, action_dim))
+        else:
+            actions = agent.act(obs["observation"], obs["desired_goal"], obs.get("image"), explore)
+        goals = obs["desired_goal"]
+        obs, reward, term, trunc, info = envs.step(actions)
+        for i in np.flatnonzero(~done):
+            finished = bool(term[i] or trunc[i])
+            o = info["final_obs"][i] if finished else _pick(obs, i)
+            inf = _pick(info["final_info"], i) if finished else _pick(info, i)
+            r = rec[i]
+            r["obs"].append(o["observation"])
+            r["ag"].append(o["achieved_goal"])
+            r["goal"].append(goals[i])
+            r["action"].append(actions[i])
+            if has_image:
+                r["img"].append(o["image"])
+            for k in info_keys:
+                r["info"][k].append(float(inf[k]))
+            r["ret"] += float(reward[i])
+            r["success"] |= bool(inf.get("is_success", False))
+            if "visible_fraction" in inf:
+                r["vis"].append(float(inf["visible_fraction"]))
+            if "detected" in inf:
+                r["det"].append(float(inf["detected"]))
+            done[i] |= finished
+    episodes = [Episode(obs=np.array(r["obs"], np.float32), achieved_goal=np.array(r["ag"], np.float32),
+                        desired_goal=np.array(r["goal"], np.float32), action=np.array(r["action"], np.float32),
+                        info={k: np.array(v, np.float32) for k, v in r["info"].items()},
+                        image=np.array(r["img"], np.uint8) if has_image else None) for r in rec]
+    stats = EpisodeStats([r["success"] for r in rec], [r["ret"] for r in rec], [len(r["action"]) for r in rec],
+                         [v for r in rec for v in r["vis"]], [d for r in rec for d in r["det"]])
+    return episodes, stats
+
+
+def _save_atomic(obj, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+class Trainer:
+    """Owns the agent, the replay, the envs and the run folder of one training stage."""
+
+    def __init__(self, make_env: Callable[[], gym.Env], reward_fns: tuple[Callable, Callable], agent: DDPGAgent,
+                 replay: EpisodeReplay, loop: LoopConfig, run_dir: Path, config_record: dict, seed: int = 0,
+                 log: Callable[[str], None] = print):
+        self.make_env, (self.compute_reward, self.compute_terminated) = make_env, reward_fns
+        self.agent, self.replay, self.loop, self.run_dir = agent, replay, loop, Path(run_dir)
+        self.config_record, self.seed, self.log = config_record, seed, log
+        self.rng = np.random.default_rng(seed)
+        self.epoch, self.env_steps, self.wall_s = 0, 0, 0.0
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+
+    # ------------------------------------------------------------------ checkpoints
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.run_dir / "checkpoint.pt"
+
+    def save(self) -> None:
+        if self.loop.checkpoint_replay:
+            rs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in self.replay.state().items()}
+            _save_atomic({"epoch": self.epoch, "replay": rs}, self.run_dir / "replay.pt")
+        _save_atomic({
+            "version": CHECKPOINT_VERSION, "epoch": self.epoch, "env_steps": self.env_steps, "wall_s": self.wall_s,
+            "agent": self.agent.state_dict(), "rng": self.rng.bit_generator.state,
+            "agent_rng": self.agent.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+            "config": json.loads(json.dumps(self.config_record, default=str)),
+        }, self.checkpoint_path)
+
+    def resume(self) -> bool:
+        """Continue from this run folder's checkpoint if there is one."""
+        if not self.checkpoint_path.exists():
+            return False
+        ck = load_checkpoint(self.checkpoint_path)
+        self.agent.load_state_dict(ck["agent"], optimizers=True)
+        self.epoch, self.env_steps, self.wall_s = ck["epoch"], ck["env_steps"], ck["wall_s"]
+        self.rng.bit_generator.state = ck["rng"]
+        self.agent.rng.bit_generator.state = ck["agent_rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        rp = self.run_dir / "replay.pt"
+        if rp.exists():
+            r = torch.load(rp, map_location="cpu", weights_only=True)
+            if r["epoch"] == self.epoch:
+                self.replay.load_state({k: v.numpy() for k, v in r["replay"].items()})
+            else:
+                self.log(f"replay.pt is from epoch {r['epoch']}, checkpoint from {self.epoch}: starting with an empty replay")
+        self.log(f"resumed {self.checkpoint_path}: epoch {self.epoch}, {self.env_steps} env steps")
+        return True
+
+    def init_from(self, path: Path) -> None:
+        """Start from another run's weights and normaliser (curriculum): replay and optimiser fresh."""
+        ck = load_checkpoint(path)
+        self.agent.load_state_dict(ck["agent"], optimizers=False)
+        self.log(f"initialised from {path} (weights + normaliser; fresh replay and optimiser)")
+
+    # ------------------------------------------------------------------ loop
+    def _update_normalizer(self, episodes: list[Episode]) -> None:
+        for ep in episodes:
+            n = ep.length
+            t = np.arange(n)
+            goals = ep.desired_goal.copy()
+            if self.replay.cfg.relabel_fraction > 0:
+                relabel = self.rng.uniform(size=n) < self.replay.cfg.relabel_fraction
+                future = t + 1 + (self.rng.uniform(size=n) * (n - t)).astype(int)
+                goals[relabel] = ep.achieved_goal[future[relabel]]
+            self.agent.normalizer.update(self.agent.raw_features(ep.obs[:n], goals))
+
+    def evaluate(self, envs) -> dict:
+        stats = EpisodeStats([], [], [], [], [])
+        n = envs.num_envs
+        for start in range(0, self.loop.eval_episodes, n):
+            seeds = [self.loop.eval_seed + start + i for i in range(n)]
+            _, s = run_episodes(envs, self.agent, explore=False, seeds=seeds, info_keys=(), rng=self.rng)
+            k = min(n, self.loop.eval_episodes - start)
+            stats.success += s.success[:k]; stats.returns += s.returns[:k]; stats.lengths += s.lengths[:k]
+            stats.visible += s.visible; stats.detected += s.detected
+        return stats.summary()
+
+    def train(self, progress: Callable | None = None) -> list[dict]:
+        torch.set_num_threads(self.loop.torch_threads)
+        loop, history = self.loop, []
+        envs = make_vector_env(self.make_env, loop.n_envs, loop.vectorization)
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(self.run_dir / "tb"))
+        try:
+            rounds = -(-loop.episodes_per_cycle // loop.n_envs)
+            first_seed = [self.seed * 1000 + self.epoch * 100 + i for i in range(loop.n_envs)]
+            seeded = False
+            while self.epoch < loop.epochs:
+                t0 = time.perf_counter()
+                collect_s = update_s = 0.0
+                train_stats = EpisodeStats([], [], [], [], [])
+                for cycle in range(loop.cycles_per_epoch):
+                    tc = time.perf_counter()
+                    for _ in range(rounds):
+                        warm = self.replay.total_episodes < loop.warmup_episodes
+                        eps, s = run_episodes(envs, None if warm else self.agent, explore=True,
+                                              seeds=None if seeded else first_seed, info_keys=self.replay.cfg.info_keys,
+                                              rng=self.rng)
+                        seeded = True
+                        for ep in eps:
+                            self.replay.add(ep)
+                            self.env_steps += ep.length
+                        self._update_normalizer(eps)
+                        train_stats.success += s.success
+                        train_stats.returns += s.returns
+                    collect_s += time.perf_counter() - tc
+                    tu = time.perf_counter()
+                    losses = []
+                    if self.replay.n_transitions >= self.agent.ddpg.batch_size:
+                        for _ in range(loop.updates_per_cycle):
+                            batch = self.replay.sample(self.agent.ddpg.batch_size, self.rng, self.compute_reward,
+                                                       self.compute_terminated)
+                            losses.append(self.agent.update(batch))
+                    update_s += time.perf_counter() - tu
+                    if progress:
+                        progress(cycle + 1, loop.cycles_per_epoch, self.epoch)
+                evaluation = self.evaluate(envs)
+                self.epoch += 1
+                self.wall_s += time.perf_counter() - t0
+                row = {"epoch": self.epoch, "env_steps": self.env_steps, "wall_s": round(self.wall_s, 1),
+                       **{f"eval_{k}": round(v, 4) for k, v in evaluation.items()},
+                       "train_success_rate": round(float(np.mean(train_stats.success)), 4),
+                       "updates": self.agent.updates, "collect_s": round(collect_s, 1), "update_s": round(update_s, 1)}
+                for k in ("critic_loss", "actor_loss", "q_mean"):  # same columns every epoch
+                    row[k] = round(float(np.mean([l[k] for l in losses])), 5) if losses else float("nan")
+                self._log_row(row, writer)
+                history.append(row)
+                self.save()
+                self.log(f"epoch {self.epoch}/{loop.epochs}: success {evaluation['success_rate']:.2f} "
+                         f"(train {row['train_success_rate']:.2f}), env steps {self.env_steps}, {self.wall_s / 60:.1f} min")
+        finally:
+            envs.close()
+            writer.close()
+        return history
+
+    def _log_row(self, row: dict, writer) -> None:
+        path = self.run_dir / "progress.csv"
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(row), extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        for k, v in row.items():
+            if k.startswith("eval_") or k.endswith("_loss") or k == "q_mean":
+                writer.add_scalar(f"{k}/env_steps", v, row["env_steps"])
+                writer.add_scalar(f"{k}/wall_s", v, int(row["wall_s"]))
+
+
+def load_checkpoint(path: Path) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no RL checkpoint at {path}; run `make rl` for that stage first")
+    ck = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(ck, dict) or ck.get("version") != CHECKPOINT_VERSION or "agent" not in ck:
+        raise AgentConfigError(f"{path} is not an RL checkpoint of this version")
+    return ck

@@ -1,0 +1,204 @@
+"""`make rl`: DDPG + HER for one variant of the paper through its curriculum, with the simulated
+detector in the loop.
+
+    python -m pipelines.rl --variant cam-active-abstr --preset cpu --seed 0 [--stage NAME] [--resume RUN_DIR]
+
+Each stage trains in its own folder artifacts/<preset>/rl/<variant>/seed<k>/<stage>/ (checkpoint.pt,
+replay.pt, progress.csv, tb/, config.json); a stage starts from the previous stage's checkpoint
+(weights + normaliser; replay and optimiser fresh). Rerunning the command skips finished stages and
+resumes an interrupted one from its last epoch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import sys
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from control.agents import (
+    AgentConfig, AgentConfigError, DDPGAgent, DDPGConfig, EpisodeReplay, HERConfig, LoopConfig, ObservationLayout,
+    Trainer, load_checkpoint,
+)
+from control.agents.ddpg import NonFiniteLossError
+from pipelines.common import PRESETS, artifacts_dir, run_info
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    env_id: str
+    env_kwargs: dict = field(default_factory=dict)
+    camera_override: str | None = None
+    epochs_key: str = "epochs"
+
+
+def _chain(active: bool, distractor_kwargs: dict | None = None) -> tuple[Stage, ...]:
+    """Paper curriculum: without distractors first (active cameras: static-camera pretraining
+    first), then with distractors from those weights."""
+    d = distractor_kwargs or {}
+    stages = [Stage("static-nodistr", "control.envs:OccludedPush-v0", camera_override="zero" if active else None)]
+    if active:
+        stages.append(Stage("active-nodistr", "control.envs:OccludedPush-v0"))
+    stages.append(Stage("distractors", "control.envs:OccludedPushDistractors-v0", d))
+    return tuple(stages)
+
+
+#: variant -> (architecture, curriculum). TASK_SPEC "Variants to run".
+VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
+    "cam-static": ("cam-static", _chain(False)),
+    "cam-static-absolute": ("cam-static-absolute", _chain(False)),
+    "cam-static-image": ("cam-static-image", _chain(False)),
+    "cam-active-abstr": ("cam-active-abstr", _chain(True)),
+    "cam-active-full": ("cam-active-full", _chain(True)),
+    "cam-random": ("cam-random", _chain(False)),
+    "cam-active-abstr-vis": ("cam-active-abstr", _chain(True, {"visibility_reward": 0.25})),
+    "cam-active-abstr-scratch": ("cam-active-abstr", (Stage("distractors", "control.envs:OccludedPushDistractors-v0"),)),
+    # the learner's proof: true cube xy observed, no image (beyond the paper)
+    "state": ("state", (Stage("state", "control.envs:OccludedPushState-v0"),)),
+}
+
+
+@dataclass(frozen=True)
+class RLPreset:
+    agent: AgentConfig
+    ddpg: DDPGConfig
+    her: HERConfig
+    loop: LoopConfig
+    state_agent: AgentConfig
+    state_ddpg: DDPGConfig
+    state_loop: LoopConfig
+
+
+ORIGINAL_DDPG = DDPGConfig()  # lr 1e-3, batch 128, gamma 0.98, tau 0.05, action L2 1, eps 0.2, noise 0.01
+TUNED_DDPG = DDPGConfig(random_eps=0.3, noise_std=0.2)
+STATE_AGENT = AgentConfig(architecture="state", hidden=256, n_layers=3)
+
+PRESET_CONFIGS = {
+    "smoke": RLPreset(
+        agent=AgentConfig(), ddpg=replace(TUNED_DDPG, batch_size=32), her=HERConfig(capacity_transitions=2000),
+        loop=LoopConfig(epochs=1, cycles_per_epoch=2, episodes_per_cycle=2, updates_per_cycle=4, n_envs=2,
+                        vectorization="sync", eval_episodes=2),
+        state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=32),
+        state_loop=LoopConfig(epochs=1, cycles_per_epoch=2, episodes_per_cycle=2, updates_per_cycle=4, n_envs=2,
+                              vectorization="sync", eval_episodes=2),
+    ),
+    # The best this 2-core machine does (see README for what it reaches).
+    "cpu": RLPreset(
+        agent=AgentConfig(), ddpg=TUNED_DDPG, her=HERConfig(strategy="future", k=4, capacity_transitions=100_000),
+        loop=LoopConfig(epochs=15, cycles_per_epoch=10, episodes_per_cycle=20, updates_per_cycle=40, n_envs=2,
+                        eval_episodes=20),
+        state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=256),
+        state_loop=LoopConfig(epochs=40, cycles_per_epoch=10, episodes_per_cycle=10, updates_per_cycle=40, n_envs=2,
+                              eval_episodes=20),
+    ),
+    # The original: epoch = 20 cycles x (800 env steps + 40 gradient steps), HER 'final' k = 1.
+    "paper": RLPreset(
+        agent=AgentConfig(), ddpg=ORIGINAL_DDPG, her=HERConfig(strategy="final", k=1, capacity_transitions=1_000_000),
+        loop=LoopConfig(epochs=100, cycles_per_epoch=20, episodes_per_cycle=40, updates_per_cycle=40, n_envs=2,
+                        eval_episodes=100),
+        state_agent=STATE_AGENT, state_ddpg=ORIGINAL_DDPG,
+        state_loop=LoopConfig(epochs=50, cycles_per_epoch=20, episodes_per_cycle=40, updates_per_cycle=40, n_envs=2,
+                              eval_episodes=100),
+    ),
+}
+
+
+def layout_of(env) -> ObservationLayout:
+    from control.envs import OBSERVATION_FIELDS
+
+    f = list(OBSERVATION_FIELDS)
+    return ObservationLayout(gripper=(f.index("gripper_x"), f.index("gripper_y") + 1),
+                             estimate=(f.index("cube_est_x"), f.index("cube_est_y") + 1),
+                             camera=(f.index("camera_x"), f.index("camera_y") + 1))
+
+
+def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir: Path, overrides: dict):
+    arch, _ = VARIANTS[variant]
+    is_state = arch == "state"
+    agent_cfg = replace(preset.state_agent if is_state else preset.agent, architecture=arch,
+                        camera_override=stage.camera_override)
+    ddpg_cfg = preset.state_ddpg if is_state else preset.ddpg
+    loop_cfg = replace(preset.state_loop if is_state else preset.loop, **overrides)
+    vis = stage.env_kwargs.get("visibility_reward", 0.0)
+    ddpg_cfg = replace(ddpg_cfg, target_clip=(-1.0 / (1 - ddpg_cfg.gamma), vis / (1 - ddpg_cfg.gamma)))
+    her_cfg = replace(preset.her, info_keys=("detected",) if vis else ())
+    make_env = functools.partial(gym.make, stage.env_id, **stage.env_kwargs)
+    reward_env = make_env().unwrapped
+    space = reward_env.observation_space
+    image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
+    agent = DDPGAgent(agent_cfg, ddpg_cfg, space["observation"].shape[0], space["desired_goal"].shape[0],
+                      reward_env.action_space.shape[0], layout_of(reward_env), image_shape, seed=seed)
+    replay = EpisodeReplay(her_cfg, reward_env.config.max_episode_steps, space["observation"].shape[0],
+                           space["desired_goal"].shape[0], reward_env.action_space.shape[0], image_shape,
+                           ddpg_cfg.batch_size)
+    record = {"variant": variant, "stage": asdict(stage), "agent": asdict(agent_cfg), "ddpg": asdict(ddpg_cfg),
+              "her": asdict(her_cfg), "loop": asdict(loop_cfg), "seed": seed, **run_info()}
+    trainer = Trainer(make_env, (reward_env.compute_reward, reward_env.compute_terminated), agent, replay, loop_cfg,
+                      run_dir, record, seed=seed)
+    return trainer, record
+
+
+def stage_dir(preset: str, variant: str, seed: int, stage: str) -> Path:
+    return artifacts_dir(preset) / "rl" / variant / f"seed{seed}" / stage
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--variant", default="cam-active-abstr", help=f"one of {sorted(VARIANTS)}")
+    p.add_argument("--preset", choices=PRESETS, default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--stage", default=None, help="run only this stage of the curriculum")
+    p.add_argument("--resume", type=Path, default=None, help="a stage folder to continue (default: automatic)")
+    p.add_argument("--init", type=Path, default=None, help="start the first stage from this checkpoint.pt")
+    p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs per stage")
+    p.add_argument("--n-envs", type=int, default=None)
+    args = p.parse_args(argv)
+    if args.variant not in VARIANTS:
+        print(f"error: unknown variant {args.variant!r}; choose one of {sorted(VARIANTS)}", file=sys.stderr)
+        return 2
+    preset = PRESET_CONFIGS[args.preset]
+    overrides = {k: v for k, v in (("epochs", args.epochs), ("n_envs", args.n_envs)) if v is not None}
+    _, stages = VARIANTS[args.variant]
+    if args.stage:
+        names = [s.name for s in stages]
+        if args.stage not in names:
+            print(f"error: variant {args.variant} has stages {names}, not {args.stage!r}", file=sys.stderr)
+            return 2
+    previous: Path | None = args.init
+    summary = []
+    for i, stage in enumerate(stages):
+        run_dir = args.resume if (args.resume and (args.stage in (None, stage.name)) and args.stage) else \
+            stage_dir(args.preset, args.variant, args.seed, stage.name)
+        if args.stage and stage.name != args.stage:
+            previous = run_dir / "checkpoint.pt"
+            continue
+        try:
+            trainer, record = build_stage(args.variant, stage, preset, args.seed, run_dir, overrides)
+            (run_dir / "config.json").write_text(json.dumps(record, indent=2, default=str))
+            print(f"== {args.variant} / {stage.name} (seed {args.seed}) -> {run_dir}")
+            print(trainer.replay.describe())
+            resumed = trainer.resume()
+            if trainer.epoch >= trainer.loop.epochs:
+                print(f"stage {stage.name} already finished ({trainer.epoch} epochs); skipping")
+            else:
+                if not resumed and previous is not None:
+                    trainer.init_from(previous)
+                trainer.train()
+        except (AgentConfigError, FileNotFoundError, NonFiniteLossError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        summary.append({"stage": stage.name, "epochs": trainer.epoch, "env_steps": trainer.env_steps,
+                        "wall_s": round(trainer.wall_s, 1), "dir": str(run_dir)})
+        previous = run_dir / "checkpoint.pt"
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
