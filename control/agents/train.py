@@ -85,7 +85,8 @@ def make_vector_env(make_env: Callable[[], gym.Env], n: int, mode: str) -> gym.v
 
 
 def _pick(tree, i: int):
-    return {k: v[i] for k, v in tree.items()}
+    """Env ``i``'s entries of a vector env's dict of arrays (nested dicts such as final_info skipped)."""
+    return {k: v[i] for k, v in tree.items() if isinstance(v, np.ndarray)}
 
 
 def run_episodes(envs: gym.vector.VectorEnv, agent: DDPGAgent | None, explore: bool, seeds: list[int] | None,

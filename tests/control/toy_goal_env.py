@@ -6,7 +6,7 @@ from gymnasium import spaces
 
 
 class PointGoalEnv(gym.Env):
-    def __init__(self, max_steps: int = 10, step: float = 0.1, radius: float = 0.05):
+    def __init__(self, max_steps: int = 10, step: float = 0.2, radius: float = 0.05):
         self.max_steps, self.step_size, self.radius = max_steps, step, radius
         box = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
