@@ -8,7 +8,10 @@ PRESET ?= cpu
 ARGS   ?=
 OUT    ?= artifacts
 
-.PHONY: setup test test-slow demo dataset detector bench-env bench-dataset bench-detector clean
+VARIANT ?= cam-active-abstr
+RESUME ?=
+
+.PHONY: setup test test-slow demo dataset detector rl bench-env bench-dataset bench-detector bench-rl clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
@@ -38,6 +41,14 @@ dataset: $(STAMP)
 ##           (resumes from last.pt; ARGS="--weights FILE" initialises from local COCO/ImageNet weights)
 detector: $(STAMP)
 	$(PY) -m pipelines.detector --preset $(PRESET) --seed $(SEED) $(ARGS)
+
+## rl: DDPG + HER for VARIANT through its curriculum -> artifacts/$(PRESET)/rl/$(VARIANT)/seed$(SEED)/<stage>
+##     (rerun resumes; RESUME=<stage folder> continues that run)
+rl: $(STAMP)
+	$(PY) -m pipelines.rl --preset $(PRESET) --seed $(SEED) --variant $(VARIANT) $(if $(RESUME),--resume $(RESUME)) $(ARGS)
+
+bench-rl: $(STAMP)
+	$(PY) benchmarks/rl_updates.py
 
 ## bench-dataset / bench-detector: images/s of dataset rendering; detector ms/image (cpu vs paper model)
 bench-dataset: $(STAMP)

@@ -159,6 +159,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs per stage")
     p.add_argument("--n-envs", type=int, default=None)
     args = p.parse_args(argv)
+    resume_stage = None
+    if args.resume:
+        cfg_path = args.resume / "config.json"
+        if not cfg_path.exists():
+            print(f"error: {args.resume} is not a stage folder of `make rl` (no config.json)", file=sys.stderr)
+            return 2
+        rec = json.loads(cfg_path.read_text())
+        args.variant, args.seed, resume_stage = rec["variant"], rec["seed"], rec["stage"]["name"]
     if args.variant not in VARIANTS:
         print(f"error: unknown variant {args.variant!r}; choose one of {sorted(VARIANTS)}", file=sys.stderr)
         return 2
@@ -172,10 +180,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     previous: Path | None = args.init
     summary = []
+    names = [s.name for s in stages]
     for i, stage in enumerate(stages):
-        run_dir = args.resume if (args.resume and (args.stage in (None, stage.name)) and args.stage) else \
-            stage_dir(args.preset, args.variant, args.seed, stage.name)
-        if args.stage and stage.name != args.stage:
+        run_dir = args.resume if stage.name == resume_stage else stage_dir(args.preset, args.variant, args.seed, stage.name)
+        skip = (args.stage and stage.name != args.stage) or (resume_stage and i < names.index(resume_stage))
+        if skip:
             previous = run_dir / "checkpoint.pt"
             continue
         try:

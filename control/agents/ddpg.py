@@ -43,7 +43,9 @@ class DDPGAgent:
         self.normalizer = Normalizer(in_dim, ddpg_cfg.norm_std_floor, ddpg_cfg.norm_clip)
         self.rng = np.random.default_rng(seed)
         self.updates = 0
+        # implementation choices compared by benchmarks/rl_updates.py (the defaults are the faster)
         self.channels_last = False
+        self.reuse_critic_embedding = True
 
     # ------------------------------------------------------------------ features and actions
     def raw_features(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -141,7 +143,8 @@ class DDPGAgent:
             camera_fill = action[:, self.layout.camera_action[0] : self.layout.camera_action[1]]  # what was executed
         pi = self._assemble(g, c, camera_fill)
         # the critic's image embedding is reused (detached): one CNN pass per update for both losses
-        actor_loss = -self.critic(vec, img, pi, embedding=None if embedding is None else embedding.detach()).mean() \
+        reuse = embedding.detach() if (embedding is not None and self.reuse_critic_embedding) else None
+        actor_loss = -self.critic(vec, img, pi, embedding=reuse).mean() \
             + d.action_l2 * self._pretanh_l2(g, c)
         values = {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
                   "q_mean": float(q.detach().mean())}

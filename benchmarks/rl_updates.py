@@ -1,0 +1,83 @@
+"""DDPG update speed at batch 128 with the paper's CNNs in actor and critic (cam-active-abstr),
+for implementation choices side by side in one run, then env steps/s during collection and the
+split of wall-clock between collection and updates in a short training run.
+
+    python benchmarks/rl_updates.py [--updates 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import control.sim  # noqa: F401  (GL backend first)
+from control.agents import AgentConfig, Batch, DDPGAgent, DDPGConfig, ObservationLayout
+
+
+def batch(n: int, rng) -> Batch:
+    return Batch(obs=rng.uniform(-1, 1, (n, 7)).astype(np.float32), next_obs=rng.uniform(-1, 1, (n, 7)).astype(np.float32),
+                 image=rng.integers(0, 255, (n, 64, 64, 3), dtype=np.uint8),
+                 next_image=rng.integers(0, 255, (n, 64, 64, 3), dtype=np.uint8),
+                 goal=rng.uniform(-1, 1, (n, 2)).astype(np.float32), action=rng.uniform(-1, 1, (n, 4)).astype(np.float32),
+                 reward=-np.ones(n, np.float32), terminal=np.zeros(n, np.float32))
+
+
+def time_updates(agent: DDPGAgent, b: Batch, n: int) -> float:
+    for _ in range(3):
+        agent.update(b)
+    t = time.perf_counter()
+    for _ in range(n):
+        agent.update(b)
+    return n / (time.perf_counter() - t)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--updates", type=int, default=30)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--skip-training", action="store_true")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    b = batch(128, np.random.default_rng(0))
+    variants = {
+        "baseline: eager, critic CNN run twice per update": dict(reuse_critic_embedding=False, channels_last=False),
+        "reuse the critic's image embedding (default)": dict(reuse_critic_embedding=True, channels_last=False),
+        "reuse + channels-last images": dict(reuse_critic_embedding=True, channels_last=True),
+    }
+    rates = {}
+    for name, attrs in variants.items():
+        agent = DDPGAgent(AgentConfig(architecture="cam-active-abstr"), DDPGConfig(), 7, 2, 4, ObservationLayout(),
+                          (64, 64, 3), seed=0)
+        for k, v in attrs.items():
+            setattr(agent, k, v)
+        rates[name] = time_updates(agent, b, args.updates)
+    base = rates[next(iter(rates))]
+    for name, r in rates.items():
+        print(f"{name:52s} {r:6.2f} updates/s  ({1e3 / r:6.1f} ms)  x{r / base:.2f}")
+
+    if args.skip_training:
+        return
+    from pipelines.rl import PRESET_CONFIGS, VARIANTS, build_stage
+    from dataclasses import replace
+
+    preset = PRESET_CONFIGS["cpu"]
+    preset = replace(preset, loop=replace(preset.loop, epochs=1, cycles_per_epoch=2, eval_episodes=2))
+    stage = VARIANTS["cam-active-abstr"][1][1]  # active camera, no distractors
+    with tempfile.TemporaryDirectory() as d:
+        trainer, _ = build_stage("cam-active-abstr", stage, preset, 0, Path(d), {})
+        row = trainer.train()[0]
+    collected = row["env_steps"]
+    print(f"collection: {collected} env steps in {row['collect_s']:.1f} s = {collected / row['collect_s']:.0f} env steps/s "
+          f"({preset.loop.n_envs} {preset.loop.vectorization} envs, exploration included)")
+    total = row["collect_s"] + row["update_s"]
+    print(f"wall-clock split: collection {100 * row['collect_s'] / total:.0f} %, updates {100 * row['update_s'] / total:.0f} % "
+          f"({row['updates']} updates in {row['update_s']:.1f} s)")
+
+
+if __name__ == "__main__":
+    main()
