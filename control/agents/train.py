@@ -228,6 +228,7 @@ class Trainer:
 
     def train(self, progress: Callable | None = None) -> list[dict]:
         torch.set_num_threads(self.loop.torch_threads)
+        torch.set_flush_denormal(True)  # denormals slow CPU kernels as weights train
         loop, history = self.loop, []
         envs = make_vector_env(self.make_env, loop.n_envs, loop.vectorization)
         from torch.utils.tensorboard import SummaryWriter
