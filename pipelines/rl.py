@@ -144,6 +144,26 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
     return trainer, record
 
 
+def _cycle_progress():
+    """A progress bar over each epoch's cycles."""
+    from tqdm import tqdm
+
+    state = {"bar": None}
+
+    def update(cycle: int, cycles: int, epoch: int) -> None:
+        if state["bar"] is None or cycle == 1:
+            if state["bar"] is not None:
+                state["bar"].close()
+            state["bar"] = tqdm(total=cycles, desc=f"epoch {epoch + 1} cycles", unit="cycle", leave=False,
+                                dynamic_ncols=True)
+        state["bar"].update(1)
+        if cycle == cycles:
+            state["bar"].close()
+            state["bar"] = None
+
+    return update
+
+
 def stage_dir(preset: str, variant: str, seed: int, stage: str) -> Path:
     return artifacts_dir(preset) / "rl" / variant / f"seed{seed}" / stage
 
@@ -198,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 if not resumed and previous is not None:
                     trainer.init_from(previous)
-                trainer.train()
+                trainer.train(progress=_cycle_progress())
         except (AgentConfigError, FileNotFoundError, NonFiniteLossError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
