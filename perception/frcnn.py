@@ -8,7 +8,7 @@ anchors are sized for a cube about 11 px wide at 64 px (original: 4 / 8 / 16 px 
 from __future__ import annotations
 
 import pickle
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +21,7 @@ from torchvision.models.detection.backbone_utils import mobilenet_backbone, resn
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
 from torchvision.ops.misc import FrozenBatchNorm2d
 
-from perception.detector import Detection, Frame, MISS
+from perception.detector import Detection, Frame
 
 #: detectron2's ImageNet/COCO ResNets take BGR images in 0-255 minus this mean, std 1.
 DETECTRON2_PIXEL_MEAN_RGB = (123.675 / 255, 116.28 / 255, 103.53 / 255)

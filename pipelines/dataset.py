@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     info = run_info(description="occluded-push amodal cube dataset", seed=cfg.seed, preset=args.preset,
                     command="python -m pipelines.dataset " + " ".join(sys.argv[1:] if argv is None else argv))
     info.pop("command")  # bytes must not depend on how the command was spelled
-    manifest = finalize(cfg, root, info)
+    finalize(cfg, root, info)
     counts = validate_with_pycocotools(root)
     gallery(root, args.gallery or root / "gallery.png", seed=cfg.seed)
     stats = {"rendered_now": len(rendered), "seconds": round(seconds, 1),

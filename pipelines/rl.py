@@ -19,11 +19,10 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 
 from control.agents import (
     AgentConfig, AgentConfigError, DDPGAgent, DDPGConfig, EpisodeReplay, HERConfig, LoopConfig, ObservationLayout,
-    Trainer, load_checkpoint,
+    Trainer,
 )
 from control.agents.ddpg import NonFiniteLossError
 from pipelines.common import PRESETS, artifacts_dir, run_info

@@ -7,7 +7,7 @@ builds it from the env's field list); without one, the vector is used as it is.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 
 class AgentConfigError(ValueError):

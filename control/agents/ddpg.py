@@ -9,7 +9,6 @@ from dataclasses import asdict
 
 import numpy as np
 import torch
-from torch import nn
 
 from control.agents.config import AgentConfig, AgentConfigError, DDPGConfig, ObservationLayout
 from control.agents.networks import ARCHITECTURES, Actor, Critic, feature_dim, vector_features

@@ -7,7 +7,7 @@ low x; the table top is the rectangle x in [1.05, 1.55], y in [0.40, 1.10] at z 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 import math
 
 

@@ -183,10 +183,10 @@ class PushWorld:
         return r.render()
 
     # ------------------------------------------------------------------ what the eye sees
-    def cube_amodal_mask(self) -> np.ndarray:
+    def cube_amodal_mask(self, pose: CameraPose | None = None) -> np.ndarray:
         """Pixels whose centre ray meets the cube, ignoring everything else (exact, by ray-box
         intersection in the cube's frame: the cube's silhouette inside the image)."""
-        pose = self.camera_pose()
+        pose = pose or self.camera_pose()
         n = self.cfg.image_size_px
         g = self.ids.cube_geom
         rot = self.data.geom_xmat[g].reshape(3, 3)
@@ -205,12 +205,12 @@ class PushWorld:
         rays into the scene (``mj_multiRay``): a pixel is modal when its first hit is the cube.
         Agrees with the segmentation render (tests/control/test_world.py) at a fraction of
         the cost of a second render."""
-        amodal = self.cube_amodal_mask()
+        pose = self.camera_pose()
+        amodal = self.cube_amodal_mask(pose)
         flat = np.flatnonzero(amodal.ravel())
         n_amodal = int(flat.size)
         if n_amodal == 0:
             return CubeView(0.0, None, None, 0, 0)
-        pose = self.camera_pose()
         dirs = np.ascontiguousarray(self._pixel_dirs_cam[flat] @ pose.rotation.T)
         geomid = self._ray_geomid[:n_amodal]
         dist = self._ray_dist[:n_amodal]

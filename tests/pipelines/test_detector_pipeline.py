@@ -1,7 +1,6 @@
 """The detector stage's bad-input handling, and (slow) the smoke run end to end."""
 
 import json
-from dataclasses import replace
 
 import pytest
 

@@ -55,7 +55,6 @@ def test_checkpoint_of_another_architecture_is_refused():
 
 
 def test_nan_in_losses_stops_with_a_message():
-    agent = _agent()
     bad = _batch()._replace(reward=np.full(64, np.nan, np.float32))
     with pytest.raises(NonFiniteLossError, match="non-finite DDPG losses"):
         DDPGAgent(AgentConfig(architecture="cam-static"), DDPGConfig(target_clip=None), 7, 2, 4, ObservationLayout(),
