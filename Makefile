@@ -1,5 +1,5 @@
 # Entry points. Every target sets the project up first (once) when needed.
-# PRESET=smoke|cpu|paper and SEED= will apply to the training stages as they land.
+# PRESET=smoke|cpu|paper, SEED=, VARIANT= (one run), VARIANTS= and SEEDS= (grids and evaluation).
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.setup-done
@@ -10,8 +10,10 @@ OUT    ?= artifacts
 
 VARIANT ?= cam-active-abstr
 RESUME ?=
+VARIANTS ?= $(VARIANT)
+SEEDS  ?= $(SEED)
 
-.PHONY: setup test test-slow demo dataset detector rl bench-env bench-dataset bench-detector bench-rl clean
+.PHONY: setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-rl clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
@@ -32,6 +34,22 @@ test-slow: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m pipelines.scene_demo --seed $(SEED) --out $(OUT)/demo/scenes.png --stats $(OUT)/demo/scene_stats.json
 	@echo "open $(OUT)/demo/scenes.png"
+
+## pipeline: the whole chain for VARIANT, SEED: dataset -> detector -> rl -> eval-real-detector (+ Table 1, Fig. 2)
+pipeline: $(STAMP)
+	$(PY) -m pipelines.pipeline --preset $(PRESET) --variant $(VARIANT) --seed $(SEED) $(ARGS)
+
+## smoke: the whole chain at the smoke preset from nothing, then a check of every stage's products (CI)
+smoke: $(STAMP)
+	$(PY) -m pipelines.pipeline --preset smoke --variant $(VARIANT) --seed $(SEED) --check
+
+## paper: every variant x seeds through its curriculum, evaluated, aggregated (default: the full grid, 5 seeds)
+paper: $(STAMP)
+	$(PY) -m pipelines.paper --preset $(PRESET) $(if $(filter command line,$(origin VARIANTS)),--variants $(VARIANTS)) $(if $(filter command line,$(origin SEEDS)),--seeds $(SEEDS)) $(ARGS)
+
+## eval-real-detector: VARIANTS x SEEDS policies with the real detector (and the simulated ones) in distractor scenes
+eval-real-detector: $(STAMP)
+	$(PY) -m pipelines.eval_real_detector --preset $(PRESET) --variants $(VARIANTS) --seeds $(SEEDS) $(ARGS)
 
 ## dataset: render the detector's amodal COCO dataset -> artifacts/$(PRESET)/dataset (resumes if interrupted)
 dataset: $(STAMP)

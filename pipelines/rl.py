@@ -34,7 +34,8 @@ class Stage:
     env_id: str
     env_kwargs: dict = field(default_factory=dict)
     camera_override: str | None = None
-    epochs_key: str = "epochs"
+    finetune: bool = False
+    """A stage that starts from the previous stage's weights; it trains RLPreset.finetune_epochs."""
 
 
 def _chain(active: bool, distractor_kwargs: dict | None = None) -> tuple[Stage, ...]:
@@ -43,8 +44,8 @@ def _chain(active: bool, distractor_kwargs: dict | None = None) -> tuple[Stage, 
     d = distractor_kwargs or {}
     stages = [Stage("static-nodistr", "control.envs:OccludedPush-v0", camera_override="zero" if active else None)]
     if active:
-        stages.append(Stage("active-nodistr", "control.envs:OccludedPush-v0"))
-    stages.append(Stage("distractors", "control.envs:OccludedPushDistractors-v0", d))
+        stages.append(Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True))
+    stages.append(Stage("distractors", "control.envs:OccludedPushDistractors-v0", d, finetune=True))
     return tuple(stages)
 
 
@@ -57,6 +58,10 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     "cam-active-full": ("cam-active-full", _chain(True)),
     "cam-random": ("cam-random", _chain(False)),
     "cam-active-abstr-vis": ("cam-active-abstr", _chain(True, {"visibility_reward": 0.25})),
+    # Fig. 2a: the active camera without distractors from scratch (no static-camera pretraining)
+    "cam-active-abstr-nopretrain": ("cam-active-abstr", (
+        Stage("active-nodistr", "control.envs:OccludedPush-v0"),
+        Stage("distractors", "control.envs:OccludedPushDistractors-v0", finetune=True))),
     "cam-active-abstr-scratch": ("cam-active-abstr", (Stage("distractors", "control.envs:OccludedPushDistractors-v0"),)),
     # the learner's proof: true cube xy observed, no image (beyond the paper)
     "state": ("state", (Stage("state", "control.envs:OccludedPushState-v0"),)),
@@ -72,6 +77,8 @@ class RLPreset:
     state_agent: AgentConfig
     state_ddpg: DDPGConfig
     state_loop: LoopConfig
+    finetune_epochs: int
+    """Epochs of each curriculum stage after the first (the first trains loop.epochs)."""
 
 
 ORIGINAL_DDPG = DDPGConfig()  # lr 1e-3, batch 128, gamma 0.98, tau 0.05, action L2 1, eps 0.2, noise 0.01
@@ -86,6 +93,7 @@ PRESET_CONFIGS = {
         state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=32),
         state_loop=LoopConfig(epochs=1, cycles_per_epoch=2, episodes_per_cycle=2, updates_per_cycle=4, n_envs=2,
                               vectorization="sync", eval_episodes=2),
+        finetune_epochs=1,
     ),
     # The best this 2-core machine does (see README for what it reaches).
     "cpu": RLPreset(
@@ -95,6 +103,9 @@ PRESET_CONFIGS = {
         state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=256),
         state_loop=LoopConfig(epochs=40, cycles_per_epoch=10, episodes_per_cycle=10, updates_per_cycle=40, n_envs=2,
                               eval_episodes=20),
+        # 15 epochs (~23 min) of static-camera pretraining, 5 (~8 min) for each later stage: a variant's
+        # whole curriculum (2 or 3 stages) in 30-40 min, so two variants x two seeds fit a working session.
+        finetune_epochs=5,
     ),
     # The original: epoch = 20 cycles x (800 env steps + 40 gradient steps), HER 'final' k = 1.
     "paper": RLPreset(
@@ -104,6 +115,7 @@ PRESET_CONFIGS = {
         state_agent=STATE_AGENT, state_ddpg=ORIGINAL_DDPG,
         state_loop=LoopConfig(epochs=50, cycles_per_epoch=20, episodes_per_cycle=40, updates_per_cycle=40, n_envs=2,
                               eval_episodes=100),
+        finetune_epochs=100,
     ),
 }
 
@@ -117,13 +129,40 @@ def layout_of(env) -> ObservationLayout:
                              camera=(f.index("camera_x"), f.index("camera_y") + 1))
 
 
+def _tuples(d: dict) -> dict:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+
+def load_policy(checkpoint: Path, env) -> tuple[DDPGAgent, dict]:
+    """The trained agent of a `make rl` checkpoint, for acting in ``env`` (its config record too).
+    A checkpoint whose observation or image size differs from the env's is refused."""
+    from control.agents.train import load_checkpoint
+
+    ck = load_checkpoint(checkpoint)
+    state = ck["agent"]
+    agent_cfg, ddpg_cfg = AgentConfig(**_tuples(state["agent_config"])), DDPGConfig(**_tuples(state["ddpg_config"]))
+    env = env.unwrapped
+    space = env.observation_space
+    image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
+    agent = DDPGAgent(agent_cfg, ddpg_cfg, space["observation"].shape[0], space["desired_goal"].shape[0],
+                      env.action_space.shape[0], layout_of(env), image_shape)
+    try:
+        agent.load_state_dict(state, optimizers=False)
+    except AgentConfigError as e:
+        raise AgentConfigError(f"{checkpoint} does not fit this env: {e}") from None
+    return agent, {**ck["config"], "epoch": ck["epoch"], "env_steps": ck["env_steps"], "wall_s": ck["wall_s"]}
+
+
 def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir: Path, overrides: dict):
     arch, _ = VARIANTS[variant]
     is_state = arch == "state"
     agent_cfg = replace(preset.state_agent if is_state else preset.agent, architecture=arch,
                         camera_override=stage.camera_override)
     ddpg_cfg = preset.state_ddpg if is_state else preset.ddpg
-    loop_cfg = replace(preset.state_loop if is_state else preset.loop, **overrides)
+    loop_cfg = preset.state_loop if is_state else preset.loop
+    if stage.finetune:
+        loop_cfg = replace(loop_cfg, epochs=preset.finetune_epochs)
+    loop_cfg = replace(loop_cfg, **overrides)
     vis = stage.env_kwargs.get("visibility_reward", 0.0)
     ddpg_cfg = replace(ddpg_cfg, target_clip=(-1.0 / (1 - ddpg_cfg.gamma), vis / (1 - ddpg_cfg.gamma)))
     her_cfg = replace(preset.her, info_keys=("detected",) if vis else ())

@@ -14,7 +14,7 @@ from control.sim.config import WorldConfig
 from control.sim.sampling import Scene, camera_region
 from control.sim.scene import GRIPPER_QUAT, MARKER_GROUP, PARKED_POS, build_model, gripper_body_pos_for_grip
 from perception.boxes import mask_to_box_xyxy
-from perception.camera import CameraPose, Intrinsics, pixel_centres, pixel_rays_camera
+from perception.camera import CameraPose, Intrinsics, pixel_centres, pixel_rays_camera, project
 
 #: Where the cube waits while the arm settles at reset (on the floor, far from everything).
 _CUBE_PARKING_XY = (3.0, 3.0)
@@ -181,6 +181,13 @@ class PushWorld:
         r = self._renderer(height, width)
         r.update_scene(self.data, camera=self.ids.overview_camera, scene_option=self._overview_option)
         return r.render()
+
+    def project_to_overview(self, points_world: np.ndarray, height: int = 240, width: int = 320) -> np.ndarray:
+        """Pixel (u, v) of world points in ``render_overview(height, width)`` (drawing on overviews)."""
+        cam = self.ids.overview_camera
+        pose = CameraPose(position=self.data.cam_xpos[cam].copy(), rotation=self.data.cam_xmat[cam].reshape(3, 3).copy())
+        intr = Intrinsics.from_fovy(float(self.model.cam_fovy[cam]), width, height)
+        return project(np.asarray(points_world, dtype=float).reshape(-1, 3), pose, intr)
 
     # ------------------------------------------------------------------ what the eye sees
     def cube_amodal_mask(self, pose: CameraPose | None = None) -> np.ndarray:
