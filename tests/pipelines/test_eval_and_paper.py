@@ -1,0 +1,93 @@
+import csv
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from control.agents import AgentConfigError
+from pipelines import eval_real_detector as ev
+from pipelines import paper
+from pipelines import rl
+
+
+def _checkpoint(tmp_path, variant="cam-static"):
+    """An untrained agent saved as `make rl` saves it."""
+    _, stages = rl.VARIANTS[variant]
+    trainer, _ = rl.build_stage(variant, stages[-1], rl.PRESET_CONFIGS["smoke"], 0, tmp_path / variant, {})
+    trainer.save()
+    return trainer.checkpoint_path
+
+
+def test_same_seed_gives_the_same_episode_and_the_video_has_a_frame_per_step(tmp_path):
+    ck = _checkpoint(tmp_path)
+    recorder = ev.RecordingDetector(ev.SimulatedDetector())
+    env = gym.make(ev.EVAL_ENV_ID, detector=recorder)
+    agent, record = rl.load_policy(ck, env)
+    assert record["variant"] == "cam-static"
+    frames = []
+    a = ev.run_episode(env, agent, 20_003, recorder, frames)
+    b = ev.run_episode(env, agent, 20_003, recorder)
+    assert a == b
+    assert len(frames) == a["length"] + 1
+    assert frames[0].shape == (256, 256 + 4 + 341, 3)
+    assert 0 <= a["detection_rate"] <= 1 and a["length"] <= 20
+
+
+def test_a_policy_for_another_observation_size_is_refused(tmp_path):
+    ck = _checkpoint(tmp_path)
+    env = gym.make(ev.EVAL_ENV_ID, image_size_px=32)
+    with pytest.raises(AgentConfigError, match="does not fit this env"):
+        rl.load_policy(ck, env)
+
+
+def _eval(variant, seed, real, sim):
+    return {"policy": {"variant": variant, "seed": seed, "env_steps": 100},
+            "results": {"real": {"summary": {"success_rate": real}}, "simulated": {"summary": {"success_rate": sim}}}}
+
+
+def test_table_is_mean_and_standard_error_over_seeds():
+    agg = ev.aggregate([_eval("cam-static", 0, 0.5, 0.7), _eval("cam-static", 1, 0.7, 0.9), _eval("cam-random", 0, 0.4, 0.4)])
+    s = agg["cam-static"]
+    assert s["real"]["mean"] == pytest.approx(0.6)
+    assert s["real"]["se"] == pytest.approx(np.std([0.5, 0.7], ddof=1) / np.sqrt(2))
+    assert agg["cam-random"]["real"]["se"] is None  # one seed: no error bar
+    md = ev.table_markdown(agg, 100)
+    assert "| static | 2 | 60.0 ± 10.0 | 80.0 ± 10.0 | - | 55.8 ± 6.6 |" in md
+    assert "| random camera | 1 | 40.0 | 40.0 | - | 55.7 ± 5.7 |" in md
+
+
+def _progress(path, steps, success):
+    path.mkdir(parents=True)
+    with (path / "progress.csv").open("w") as f:
+        w = csv.writer(f)
+        w.writerow(["epoch", "env_steps", "eval_success_rate"])
+        w.writerows([i + 1, s, y] for i, (s, y) in enumerate(zip(steps, success)))
+
+
+def test_curves_count_env_steps_from_the_start_of_the_curriculum(tmp_path, monkeypatch):
+    monkeypatch.setattr(rl, "artifacts_dir", lambda preset: tmp_path)
+    base = tmp_path / "rl" / "cam-active-abstr" / "seed0"
+    _progress(base / "static-nodistr", [100, 200], [0.1, 0.2])
+    _progress(base / "active-nodistr", [50, 120], [0.3, 0.4])
+    x, y = paper.read_curve("cpu", "cam-active-abstr", 0, ("active-nodistr",))
+    assert x.tolist() == [250, 320] and y.tolist() == [0.3, 0.4]
+    x, y = paper.read_curve("cpu", "cam-active-abstr", 0, ("static-nodistr", "active-nodistr"))
+    assert x.tolist() == [100, 200, 250, 320]
+    assert paper.read_curve("cpu", "cam-active-abstr", 0, ("distractors",)) is None
+
+
+def test_seed_curves_are_averaged_on_their_common_range():
+    c0 = (np.array([0, 100]), np.array([0.0, 1.0]))
+    c1 = (np.array([20, 80, 200]), np.array([0.0, 0.6, 0.6]))
+    x, m, se = paper.mean_se([c0, c1], points=3)
+    assert x.tolist() == [20, 60, 100]  # from the latest start to the earliest end
+    y0, y1 = np.interp(x, *c0), np.interp(x, *c1)
+    assert m == pytest.approx((y0 + y1) / 2)
+    assert se == pytest.approx(np.abs(y0 - y1) / 2)  # std(ddof=1)/sqrt(2) of two values
+
+
+def test_overview_projection_puts_the_optical_axis_at_the_image_centre(world):
+    cam = world.ids.overview_camera
+    pos, rot = world.data.cam_xpos[cam], world.data.cam_xmat[cam].reshape(3, 3)
+    uv = world.project_to_overview(pos - 0.8 * rot[:, 2], 240, 320)[0]  # MuJoCo cameras look along -z
+    assert uv == pytest.approx([160.0, 120.0], abs=1e-6)
