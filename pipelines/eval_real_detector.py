@@ -195,6 +195,8 @@ def detectors_for(preset: str, detector_path: Path, threshold: float | None) -> 
 
 
 def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir: Path, log=print) -> dict:
+    from tqdm import tqdm
+
     from pipelines.rl import load_policy
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -205,11 +207,14 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
         agent, record = load_policy(checkpoint, env)
         t0 = time.time()
         episodes = []
+        bar = tqdm(total=cfg.episodes, desc=f"  {mode} detector", unit="episode", leave=False, dynamic_ncols=True)
         for i in range(cfg.episodes):
             frames = [] if (mode == "real" and i < cfg.videos) else None
             episodes.append(run_episode(env, agent, cfg.eval_seed + i, recorder, frames))
             if frames:
                 write_gif(frames, out_dir / f"episode{i:03d}_real.gif")
+            bar.update(1)
+        bar.close()
         env.close()
         results[mode] = {"summary": {**summarize(episodes), "wall_s": round(time.time() - t0, 1)}, "episodes": episodes}
         s = results[mode]["summary"]
