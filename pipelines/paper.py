@@ -118,6 +118,48 @@ def figure2(preset: str, seeds: list[int], out_dir: Path) -> list[dict]:
     return rows
 
 
+def export_results(preset: str, variants: list[str], seeds: list[int], dest: Path) -> list[Path]:
+    """Copy what is worth keeping in the repository to ``dest``: per stage progress.csv and config.json,
+    each run's final policy (weights and normaliser, no optimiser state: loads with `load_policy`), the
+    evaluations, Table 1, Fig. 2 and the first episode video of each run."""
+    import shutil
+
+    from control.agents.train import _save_atomic, load_checkpoint
+    from pipelines.rl import VARIANTS, stage_dir
+
+    root = artifacts_dir(preset)
+    written = []
+
+    def put(src: Path, rel: str) -> None:
+        if src.exists():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, dest / rel)
+            written.append(dest / rel)
+
+    for v in variants:
+        for s in seeds:
+            run = f"rl/{v}/seed{s}"
+            stages = VARIANTS[v][1]
+            for stage in stages:
+                d = stage_dir(preset, v, s, stage.name)
+                put(d / "progress.csv", f"{run}/{stage.name}/progress.csv")
+                put(d / "config.json", f"{run}/{stage.name}/config.json")
+            last = stage_dir(preset, v, s, stages[-1].name) / "checkpoint.pt"
+            if last.exists():
+                ck = load_checkpoint(last)
+                ck["agent"] = {k: val for k, val in ck["agent"].items() if not k.endswith("_opt")}
+                ck.pop("rng", None), ck.pop("agent_rng", None), ck.pop("torch_rng", None)
+                (dest / run).mkdir(parents=True, exist_ok=True)
+                _save_atomic(ck, dest / run / "policy.pt")
+                written.append(dest / run / "policy.pt")
+            ev = root / "eval" / v / f"seed{s}"
+            put(ev / "eval.json", f"eval/{v}/seed{s}/eval.json")
+            put(ev / "episode000_real.gif", f"eval/{v}/seed{s}/episode000_real.gif")
+    for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv"):
+        put(root / "paper" / name, name)
+    return written
+
+
 def run(preset: str, variants: list[str], seeds: list[int], train: bool = True, evaluate: bool = True,
         eval_args: list[str] | None = None) -> int:
     from pipelines import eval_real_detector, rl
@@ -158,8 +200,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     p.add_argument("--no-train", action="store_true", help="only evaluate and aggregate the runs that exist")
     p.add_argument("--no-eval", action="store_true", help="skip the real-detector evaluation")
+    p.add_argument("--export", type=Path, default=None,
+                   help="then copy the small results (curves, configs, final policies, evaluations, table, figure, "
+                        "videos) to this folder, e.g. results/cpu")
     args = p.parse_args(argv)
-    return run(args.preset, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval)
+    rc = run(args.preset, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval)
+    if rc == 0 and args.export:
+        written = export_results(args.preset, args.variants, args.seeds, args.export)
+        print(f"exported {len(written)} files to {args.export}")
+    return rc
 
 
 if __name__ == "__main__":
