@@ -25,6 +25,7 @@ from control.agents import (
     Trainer,
 )
 from control.agents.ddpg import NonFiniteLossError
+from data.generate import write_atomic
 from pipelines.common import PRESETS, artifacts_dir, run_info
 
 
@@ -247,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         try:
             trainer, record = build_stage(args.variant, stage, preset, args.seed, run_dir, overrides)
-            (run_dir / "config.json").write_text(json.dumps(record, indent=2, default=str))
+            write_atomic(run_dir / "config.json", json.dumps(record, indent=2, default=str).encode())
             print(f"== {args.variant} / {stage.name} (seed {args.seed}) -> {run_dir}")
             print(trainer.replay.describe())
             resumed = trainer.resume()

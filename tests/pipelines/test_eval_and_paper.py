@@ -91,3 +91,12 @@ def test_overview_projection_puts_the_optical_axis_at_the_image_centre(world):
     pos, rot = world.data.cam_xpos[cam], world.data.cam_xmat[cam].reshape(3, 3)
     uv = world.project_to_overview(pos - 0.8 * rot[:, 2], 240, 320)[0]  # MuJoCo cameras look along -z
     assert uv == pytest.approx([160.0, 120.0], abs=1e-6)
+
+
+def test_product_check_names_what_is_missing(tmp_path, monkeypatch):
+    from data.generate import DatasetError
+    from pipelines import pipeline
+
+    monkeypatch.setattr(pipeline, "artifacts_dir", lambda preset: tmp_path / preset)
+    with pytest.raises(DatasetError, match="make dataset"):
+        pipeline.check_products("smoke", "cam-static", 0)
