@@ -93,8 +93,9 @@ def figure2(preset: str, seeds: list[int], out_dir: Path) -> list[dict]:
             if not curves:
                 continue
             x, m, se = mean_se(curves)
-            line, = ax.plot(x, m, label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
-            ax.fill_between(x, m - se, m + se, color=line.get_color(), alpha=0.2)
+            color = plt.cm.tab10(GRID.index(variant) % 10)  # one colour per variant in both panels
+            ax.plot(x, m, color=color, label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
+            ax.fill_between(x, m - se, m + se, color=color, alpha=0.2)
             rows += [{"panel": panel, "curve": label, "variant": variant, "seeds": len(curves), "env_steps": int(a),
                       "success_mean": round(float(b), 4), "success_se": round(float(c), 4)} for a, b, c in zip(x, m, se)]
         ax.set_title(f"{panel} (simulated detector, per-epoch evaluation)")
@@ -154,7 +155,8 @@ def export_results(preset: str, variants: list[str], seeds: list[int], dest: Pat
                 written.append(dest / run / "policy.pt")
             ev = root / "eval" / v / f"seed{s}"
             put(ev / "eval.json", f"eval/{v}/seed{s}/eval.json")
-            put(ev / "episode000_real.gif", f"eval/{v}/seed{s}/episode000_real.gif")
+            if s == seeds[0]:  # one video per variant
+                put(ev / "episode000_real.gif", f"eval/{v}/seed{s}/episode000_real.gif")
     for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv"):
         put(root / "paper" / name, name)
     return written
