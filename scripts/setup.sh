@@ -70,4 +70,4 @@ if ! "$VENV/bin/python" -m pipelines.selftest; then
   exit 1
 fi
 touch "$VENV/.setup-done"
-say "done. Next: make demo (pictures) or make test"
+say "done. Next: make pipeline (the whole chain), make smoke (the same at toy sizes) or make test"
