@@ -59,6 +59,11 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     "cam-active-full": ("cam-active-full", _chain(True)),
     "cam-random": ("cam-random", _chain(False)),
     "cam-active-abstr-vis": ("cam-active-abstr", _chain(True, {"visibility_reward": 0.25})),
+    # ours: pretraining with a randomly moving eye instead of a still one (see README, camera switch)
+    "cam-active-abstr-randpre": ("cam-active-abstr", (
+        Stage("random-nodistr", "control.envs:OccludedPush-v0", camera_override="random"),
+        Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True),
+        Stage("distractors", "control.envs:OccludedPushDistractors-v0", finetune=True))),
     # Fig. 2a: the active camera without distractors from scratch (no static-camera pretraining)
     "cam-active-abstr-nopretrain": ("cam-active-abstr", (
         Stage("active-nodistr", "control.envs:OccludedPush-v0"),

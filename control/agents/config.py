@@ -42,7 +42,9 @@ class AgentConfig:
     'always_batch': batch statistics everywhere (the original TF code)."""
     camera_override: str | None = None
     """None: the architecture decides; 'zero': camera action forced to zero (the curriculum's
-    static-camera pretraining of an active agent)."""
+    static-camera pretraining of an active agent); 'random': the executed camera action is uniform
+    random while the (unused) camera head is held near zero by the action L2 (ours: pretraining that
+    shows the hand and the critic a moving eye, and hands over a camera head that keeps still)."""
 
     def __post_init__(self) -> None:
         from control.agents.networks import ARCHITECTURES
@@ -53,8 +55,8 @@ class AgentConfig:
             raise AgentConfigError("hidden and n_layers must be >= 1")
         if self.batch_norm not in ("train_eval", "always_batch"):
             raise AgentConfigError(f"batch_norm must be 'train_eval' or 'always_batch', got {self.batch_norm!r}")
-        if self.camera_override not in (None, "zero"):
-            raise AgentConfigError(f"camera_override must be None or 'zero', got {self.camera_override!r}")
+        if self.camera_override not in (None, "zero", "random"):
+            raise AgentConfigError(f"camera_override must be None, 'zero' or 'random', got {self.camera_override!r}")
 
 
 @dataclass(frozen=True)

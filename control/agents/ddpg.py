@@ -68,7 +68,7 @@ class DDPGAgent:
 
     @property
     def camera_mode(self) -> str:
-        return "zero" if self.cfg.camera_override == "zero" else self.spec.camera
+        return self.cfg.camera_override or self.spec.camera
 
     def _assemble(self, grip_pre: torch.Tensor, cam_pre: torch.Tensor | None, camera_fill: torch.Tensor | None) -> torch.Tensor:
         """The env's action from the heads' pre-tanh outputs and the camera policy."""
@@ -89,7 +89,7 @@ class DDPGAgent:
 
     def _pretanh_l2(self, grip_pre, cam_pre) -> torch.Tensor:
         sq = [grip_pre.pow(2)]
-        if cam_pre is not None and self.camera_mode == "learned":
+        if cam_pre is not None and (self.camera_mode == "learned" or self.cfg.camera_override == "random"):
             sq.append(cam_pre.pow(2))
         return torch.cat(sq, dim=-1).mean()
 

@@ -71,6 +71,20 @@ def test_camera_policies_static_random_and_override():
     assert np.all(override[:, 2:] == 0)
 
 
+def test_random_camera_override_moves_the_eye_at_random_and_holds_the_head_near_zero():
+    obs, goal, img = _inputs(200)
+    agent = _agent("cam-active-abstr", camera_override="random")
+    a = agent.act(obs, goal, img, explore=False)
+    assert a[:, 2:].std() > 0.4  # executed camera: uniform in [-1, 1]
+    grip, cam = torch.zeros(3, 2), torch.full((3, 2), 2.0)
+    assert float(agent._pretanh_l2(grip, cam)) == pytest.approx(2.0)  # the unused head is penalised
+    learned = _agent("cam-active-abstr")
+    assert float(learned._pretanh_l2(grip, cam)) == pytest.approx(2.0)
+    assert float(_agent("cam-active-abstr", camera_override="zero")._pretanh_l2(grip, cam)) == 0.0
+    with pytest.raises(AgentConfigError, match="camera_override"):
+        AgentConfig(camera_override="wiggle")
+
+
 def test_architecture_needing_images_refuses_a_state_env():
     with pytest.raises(AgentConfigError, match="needs images"):
         DDPGAgent(AgentConfig(architecture="cam-static"), DDPGConfig(), 7, 2, 4, LAYOUT, None)
