@@ -22,9 +22,9 @@ import numpy as np
 from data.generate import write_atomic
 from pipelines.common import PRESETS, artifacts_dir
 
-#: TASK_SPEC "Variants to run" (+ the no-pretraining active run of Fig. 2a).
+#: TASK_SPEC "Variants to run" (+ the no-pretraining active run of Fig. 2a, + ours: moving-eye pretraining).
 GRID = ("cam-static", "cam-static-absolute", "cam-static-image", "cam-active-abstr", "cam-active-full", "cam-random",
-        "cam-active-abstr-vis", "cam-active-abstr-scratch", "cam-active-abstr-nopretrain")
+        "cam-active-abstr-vis", "cam-active-abstr-scratch", "cam-active-abstr-nopretrain", "cam-active-abstr-randpre")
 TABLE1 = ("cam-active-abstr", "cam-active-abstr-vis", "cam-active-full", "cam-random", "cam-static")
 
 #: Fig. 2 panels: (label, variant, stages whose curves are drawn). The x axis is the variant's env steps
@@ -36,6 +36,7 @@ FIG2 = {
         ("static, image only", "cam-static-image", ("static-nodistr",)),
         ("active + abstr", "cam-active-abstr-nopretrain", ("active-nodistr",)),
         ("active + abstr, pretrained static", "cam-active-abstr", ("static-nodistr", "active-nodistr")),
+        ("active + abstr, pretrained moving eye (ours)", "cam-active-abstr-randpre", ("random-nodistr", "active-nodistr")),
     ),
     "distractors": (
         ("active + abstr", "cam-active-abstr", ("distractors",)),
@@ -44,6 +45,7 @@ FIG2 = {
         ("random camera", "cam-random", ("distractors",)),
         ("static", "cam-static", ("distractors",)),
         ("active + abstr, from scratch", "cam-active-abstr-scratch", ("distractors",)),
+        ("active + abstr, pretrained moving eye (ours)", "cam-active-abstr-randpre", ("distractors",)),
     ),
 }
 
@@ -180,7 +182,7 @@ def run(preset: str, variants: list[str], seeds: list[int], train: bool = True, 
     out = artifacts_dir(preset) / "paper"
     out.mkdir(parents=True, exist_ok=True)
     if evaluate:
-        in_table = [v for v in variants if v in TABLE1 or v == "cam-active-abstr-scratch"]
+        in_table = [v for v in variants if v in TABLE1 or v in ("cam-active-abstr-scratch", "cam-active-abstr-randpre")]
         print(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")
         rc = eval_real_detector.main(["--preset", preset, "--variants", *in_table, "--seeds", *map(str, seeds),
                                       *(eval_args or [])])
