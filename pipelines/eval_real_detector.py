@@ -95,8 +95,9 @@ class RecordingDetector:
 
 
 # ---------------------------------------------------------------------------------------- episodes
-def run_episode(env, agent, seed: int, recorder: RecordingDetector, video: list | None = None) -> dict:
-    """One deterministic episode; ``video`` (a list) receives its frames."""
+def run_episode(env, agent, seed: int, recorder: RecordingDetector, video: list | None = None,
+                video_scale: int = EvalConfig.video_scale) -> dict:
+    """One deterministic episode; ``video`` (a list) receives its frames (policy view x ``video_scale``)."""
     obs, info = env.reset(seed=seed)
     agent.rng = np.random.default_rng(seed)  # cam-random's executed camera moves: the same per episode
     base = env.unwrapped
@@ -104,7 +105,7 @@ def run_episode(env, agent, seed: int, recorder: RecordingDetector, video: list 
     cam_path = [base.world.camera_pose().position.copy()]
     ret, success, length = 0.0, False, 0
     if video is not None:
-        video.append(_frame(base, obs, recorder.last, cam_path, 0, info, False))
+        video.append(_frame(base, obs, recorder.last, cam_path, 0, info, False, video_scale))
     while True:
         image = obs.get("image")
         a = agent.act(obs["observation"][None], obs["desired_goal"][None], None if image is None else image[None],
@@ -121,7 +122,7 @@ def run_episode(env, agent, seed: int, recorder: RecordingDetector, video: list 
         est_err.append(float(np.linalg.norm(est - info["cube_xy"])))
         cam_path.append(base.world.camera_pose().position.copy())
         if video is not None:
-            video.append(_frame(base, obs, recorder.last, cam_path, length, info, success))
+            video.append(_frame(base, obs, recorder.last, cam_path, length, info, success, video_scale))
         if term or trunc:
             break
     return {"seed": seed, "success": success, "return": ret, "length": length,
@@ -139,11 +140,11 @@ def summarize(episodes: list[dict]) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- videos
-def _frame(base, obs, detection: Detection | None, cam_path: list, step: int, info: dict, success: bool) -> np.ndarray:
+def _frame(base, obs, detection: Detection | None, cam_path: list, step: int, info: dict, success: bool,
+           scale: int) -> np.ndarray:
     """Policy view (upscaled, detector box in green) | overview with the camera's moves as arrows."""
     import cv2
 
-    scale = 4
     view = np.ascontiguousarray(np.repeat(np.repeat(obs["image"], scale, 0), scale, 1))
     if detection is not None and detection.detected and detection.box_xyxy is not None:
         x0, y0, x1, y1 = (np.asarray(detection.box_xyxy) * scale).round().astype(int)
@@ -210,7 +211,7 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
         bar = tqdm(total=cfg.episodes, desc=f"  {mode} detector", unit="episode", leave=False, dynamic_ncols=True)
         for i in range(cfg.episodes):
             frames = [] if (mode == "real" and i < cfg.videos) else None
-            episodes.append(run_episode(env, agent, cfg.eval_seed + i, recorder, frames))
+            episodes.append(run_episode(env, agent, cfg.eval_seed + i, recorder, frames, cfg.video_scale))
             if frames:
                 write_gif(frames, out_dir / f"episode{i:03d}_real.gif")
             bar.update(1)

@@ -126,7 +126,7 @@ def export_results(preset: str, variants: list[str], seeds: list[int], dest: Pat
     evaluations, Table 1, Fig. 2 and the first episode video of each run."""
     import shutil
 
-    from control.agents.train import _save_atomic, load_checkpoint
+    from control.agents.train import save_atomic, load_checkpoint
     from pipelines.rl import VARIANTS, stage_dir
 
     root = artifacts_dir(preset)
@@ -152,7 +152,7 @@ def export_results(preset: str, variants: list[str], seeds: list[int], dest: Pat
                 ck["agent"] = {k: val for k, val in ck["agent"].items() if not k.endswith("_opt")}
                 ck.pop("rng", None), ck.pop("agent_rng", None), ck.pop("torch_rng", None)
                 (dest / run).mkdir(parents=True, exist_ok=True)
-                _save_atomic(ck, dest / run / "policy.pt")
+                save_atomic(ck, dest / run / "policy.pt")
                 written.append(dest / run / "policy.pt")
             ev = root / "eval" / v / f"seed{s}"
             put(ev / "eval.json", f"eval/{v}/seed{s}/eval.json")

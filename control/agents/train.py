@@ -137,7 +137,7 @@ def run_episodes(envs: gym.vector.VectorEnv, agent: DDPGAgent | None, explore: b
     return episodes, stats
 
 
-def _save_atomic(obj, path: Path) -> None:
+def save_atomic(obj, path: Path) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
     os.close(fd)
     try:
@@ -169,8 +169,8 @@ class Trainer:
     def save(self) -> None:
         if self.loop.checkpoint_replay:
             rs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in self.replay.state().items()}
-            _save_atomic({"epoch": self.epoch, "replay": rs}, self.run_dir / "replay.pt")
-        _save_atomic({
+            save_atomic({"epoch": self.epoch, "replay": rs}, self.run_dir / "replay.pt")
+        save_atomic({
             "version": CHECKPOINT_VERSION, "epoch": self.epoch, "env_steps": self.env_steps, "wall_s": self.wall_s,
             "agent": self.agent.state_dict(), "rng": self.rng.bit_generator.state,
             "agent_rng": self.agent.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
