@@ -22,8 +22,9 @@ import gymnasium as gym
 
 from control.agents import (
     AgentConfig, AgentConfigError, DDPGAgent, DDPGConfig, EpisodeReplay, HERConfig, LoopConfig, ObservationLayout,
-    Trainer,
+    PrivilegedLayout, Trainer,
 )
+from control.agents.config import LEGACY_AGENT_CONFIG
 from control.agents.ddpg import NonFiniteLossError
 from data.generate import write_atomic
 from pipelines.common import PRESETS, artifacts_dir, run_info
@@ -135,8 +136,40 @@ def layout_of(env) -> ObservationLayout:
                              camera=(f.index("camera_x"), f.index("camera_y") + 1))
 
 
+def privileged_layout_of(env) -> PrivilegedLayout:
+    """Where the privileged critic finds each part of the env's ``privileged`` observation."""
+    f = list(env.unwrapped.privileged_fields)
+    slots = [i for i, name in enumerate(f) if name.startswith("distractor")]
+    rest = f.index("visible_fraction")
+    return PrivilegedLayout(gripper=(f.index("gripper_x"), f.index("gripper_y") + 1),
+                            cube=(f.index("cube_x"), f.index("cube_y") + 1),
+                            estimate=(f.index("cube_est_x"), f.index("cube_est_y") + 1),
+                            camera=(f.index("camera_x"), f.index("camera_y") + 1),
+                            distractors=(slots[0], slots[-1] + 1) if slots else (rest, rest),
+                            rest=(rest, len(f)))
+
+
 def _tuples(d: dict) -> dict:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+
+def agent_config_of(record: dict) -> AgentConfig:
+    """The AgentConfig of a checkpoint's record; fields it predates take the values they had then."""
+    return AgentConfig(**{**LEGACY_AGENT_CONFIG, **_tuples(record)})
+
+
+def make_agent(agent_cfg: AgentConfig, ddpg_cfg: DDPGConfig, env, seed: int = 0) -> DDPGAgent:
+    """A DDPGAgent shaped for ``env`` (a privileged critic reads the env's ``privileged`` vector)."""
+    env = env.unwrapped
+    space = env.observation_space
+    image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
+    priv = agent_cfg.critic == "privileged"
+    if priv and "privileged" not in space.spaces:
+        raise AgentConfigError("critic='privileged' needs an env made with privileged_state=True")
+    return DDPGAgent(agent_cfg, ddpg_cfg, space["observation"].shape[0], space["desired_goal"].shape[0],
+                     env.action_space.shape[0], layout_of(env), image_shape, seed=seed,
+                     privileged_layout=privileged_layout_of(env) if priv else None,
+                     privileged_dim=space["privileged"].shape[0] if priv else 0)
 
 
 def load_policy(checkpoint: Path, env) -> tuple[DDPGAgent, dict]:
@@ -146,12 +179,12 @@ def load_policy(checkpoint: Path, env) -> tuple[DDPGAgent, dict]:
 
     ck = load_checkpoint(checkpoint)
     state = ck["agent"]
-    agent_cfg, ddpg_cfg = AgentConfig(**_tuples(state["agent_config"])), DDPGConfig(**_tuples(state["ddpg_config"]))
-    env = env.unwrapped
-    space = env.observation_space
-    image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
-    agent = DDPGAgent(agent_cfg, ddpg_cfg, space["observation"].shape[0], space["desired_goal"].shape[0],
-                      env.action_space.shape[0], layout_of(env), image_shape)
+    agent_cfg, ddpg_cfg = agent_config_of(state["agent_config"]), DDPGConfig(**_tuples(state["ddpg_config"]))
+    if agent_cfg.critic == "privileged" and "privileged" not in env.unwrapped.observation_space.spaces:
+        # acting needs the actor only; the critic's shape comes from the training env's fields
+        env = gym.make(env.unwrapped.spec.id if env.unwrapped.spec else "control.envs:OccludedPush-v0",
+                       config=env.unwrapped.config, privileged_state=True)
+    agent = make_agent(agent_cfg, ddpg_cfg, env)
     try:
         agent.load_state_dict(state, optimizers=False)
     except AgentConfigError as e:
@@ -172,15 +205,17 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
     vis = stage.env_kwargs.get("visibility_reward", 0.0)
     ddpg_cfg = replace(ddpg_cfg, target_clip=(-1.0 / (1 - ddpg_cfg.gamma), vis / (1 - ddpg_cfg.gamma)))
     her_cfg = replace(preset.her, info_keys=("detected",) if vis else ())
-    make_env = functools.partial(gym.make, stage.env_id, **stage.env_kwargs)
+    env_kwargs = dict(stage.env_kwargs)
+    if agent_cfg.critic == "privileged":
+        env_kwargs["privileged_state"] = True
+    make_env = functools.partial(gym.make, stage.env_id, **env_kwargs)
     reward_env = make_env().unwrapped
     space = reward_env.observation_space
     image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
-    agent = DDPGAgent(agent_cfg, ddpg_cfg, space["observation"].shape[0], space["desired_goal"].shape[0],
-                      reward_env.action_space.shape[0], layout_of(reward_env), image_shape, seed=seed)
+    agent = make_agent(agent_cfg, ddpg_cfg, reward_env, seed=seed)
     replay = EpisodeReplay(her_cfg, reward_env.config.max_episode_steps, space["observation"].shape[0],
                            space["desired_goal"].shape[0], reward_env.action_space.shape[0], image_shape,
-                           ddpg_cfg.batch_size)
+                           ddpg_cfg.batch_size, privileged_dim=agent.dims.get("privileged", 0))
     record = {"variant": variant, "stage": asdict(stage), "agent": asdict(agent_cfg), "ddpg": asdict(ddpg_cfg),
               "her": asdict(her_cfg), "loop": asdict(loop_cfg), "seed": seed, **run_info()}
     trainer = Trainer(make_env, (reward_env.compute_reward, reward_env.compute_terminated), agent, replay, loop_cfg,

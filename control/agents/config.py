@@ -26,6 +26,20 @@ class ObservationLayout:
 
 
 @dataclass(frozen=True)
+class PrivilegedLayout:
+    """Index ranges [start, stop) of the simulator-truth vector that a privileged critic reads
+    (the env's ``privileged`` observation). Positions are made relative to the TRUE object inside
+    the agent; ``distractors`` holds (present, x, y) per slot; ``rest`` is passed as it is."""
+
+    gripper: tuple[int, int]
+    cube: tuple[int, int]
+    estimate: tuple[int, int]
+    camera: tuple[int, int]
+    distractors: tuple[int, int]
+    rest: tuple[int, int]
+
+
+@dataclass(frozen=True)
 class AgentConfig:
     architecture: str = "cam-active-abstr"
     """One of control.agents.networks.ARCHITECTURES."""
@@ -40,11 +54,30 @@ class AgentConfig:
     batch_norm: str = "train_eval"
     """'train_eval': batch statistics in updates, running statistics when acting and in targets;
     'always_batch': batch statistics everywhere (the original TF code)."""
+    image_merge: str = "after_trunk"
+    """Where the image embedding is added in the actor. 'after_trunk' (the original): heads read
+    trunk(vector) + image (abstr: the camera head only; one linear layer, no extra FC layer);
+    'after_first': added after the first FC layer, the abstr camera head behind an extra FC layer
+    (this project before the learner issue; checkpoints without this field load as it)."""
+    camera_in_features: bool = True
+    """Does the vector feature include the camera xy? The paper's object-centric vector
+    ([h - ô, g - ô]) omits it (False)."""
+    weight_init: str = "original"
+    """'original': glorot-uniform weights and zero biases for conv and dense layers, every output
+    layer (actor heads, Q) uniform in +-final_init, so an untrained actor outputs near-zero actions;
+    'torch': PyTorch's default initialisation."""
+    final_init: float = 3e-3
+    critic: str = "symmetric"
+    """'symmetric' (the paper: the critic sees what the actor sees, image included); 'privileged'
+    (asymmetric: the critic sees simulator truth, no image, see PrivilegedLayout)."""
     camera_override: str | None = None
     """None: the architecture decides; 'zero': camera action forced to zero (the curriculum's
     static-camera pretraining of an active agent); 'random': the executed camera action is uniform
     random while the (unused) camera head is held near zero by the action L2 (ours: pretraining that
-    shows the hand and the critic a moving eye, and hands over a camera head that keeps still)."""
+    shows the hand and the critic a moving eye, and hands over a camera head that keeps still).
+    With 'zero' the camera head's output is zeroed inside the actor and exploration is added after
+    it, as in the original: random exploration steps do move the eye, so the critic learns what
+    camera actions do, and the action L2 keeps the unused head near zero for the switch."""
 
     def __post_init__(self) -> None:
         from control.agents.networks import ARCHITECTURES
@@ -55,8 +88,18 @@ class AgentConfig:
             raise AgentConfigError("hidden and n_layers must be >= 1")
         if self.batch_norm not in ("train_eval", "always_batch"):
             raise AgentConfigError(f"batch_norm must be 'train_eval' or 'always_batch', got {self.batch_norm!r}")
+        if self.image_merge not in ("after_trunk", "after_first"):
+            raise AgentConfigError(f"image_merge must be 'after_trunk' or 'after_first', got {self.image_merge!r}")
+        if self.weight_init not in ("original", "torch"):
+            raise AgentConfigError(f"weight_init must be 'original' or 'torch', got {self.weight_init!r}")
+        if self.critic not in ("symmetric", "privileged"):
+            raise AgentConfigError(f"critic must be 'symmetric' or 'privileged', got {self.critic!r}")
         if self.camera_override not in (None, "zero", "random"):
             raise AgentConfigError(f"camera_override must be None, 'zero' or 'random', got {self.camera_override!r}")
+
+
+#: AgentConfig fields that checkpoints written before they existed were trained with.
+LEGACY_AGENT_CONFIG = {"image_merge": "after_first", "weight_init": "torch"}
 
 
 @dataclass(frozen=True)

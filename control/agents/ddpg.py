@@ -10,9 +10,13 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from control.agents.config import AgentConfig, AgentConfigError, DDPGConfig, ObservationLayout
-from control.agents.networks import ARCHITECTURES, Actor, Critic, feature_dim, vector_features
+from control.agents.config import AgentConfig, AgentConfigError, DDPGConfig, ObservationLayout, PrivilegedLayout
+from control.agents.networks import ARCHITECTURES, Actor, Critic, feature_dim, privileged_features, vector_features
 from control.agents.replay import Batch, Normalizer
+
+
+#: What a checkpoint written before these identity fields existed was (this project's first wave).
+LEGACY_IDENTITY = {"critic": "symmetric", "image_merge": "after_first", "camera_in_features": True}
 
 
 class NonFiniteLossError(RuntimeError):
@@ -21,19 +25,35 @@ class NonFiniteLossError(RuntimeError):
 
 class DDPGAgent:
     def __init__(self, agent_cfg: AgentConfig, ddpg_cfg: DDPGConfig, obs_dim: int, goal_dim: int, action_dim: int,
-                 layout: ObservationLayout | None, image_shape: tuple[int, ...] | None, seed: int = 0):
+                 layout: ObservationLayout | None, image_shape: tuple[int, ...] | None, seed: int = 0,
+                 privileged_layout: PrivilegedLayout | None = None, privileged_dim: int = 0):
+        """``privileged_layout`` / ``privileged_dim``: the env's simulator-truth vector, needed by
+        ``AgentConfig.critic='privileged'`` (the critic reads it instead of the actor's inputs)."""
         self.cfg, self.ddpg, self.layout = agent_cfg, ddpg_cfg, layout
+        self.privileged_layout = privileged_layout if agent_cfg.critic == "privileged" else None
         self.spec = ARCHITECTURES[agent_cfg.architecture]
         if self.spec.image and image_shape is None:
             raise AgentConfigError(f"architecture {agent_cfg.architecture} needs images; the env gives none "
                                    f"(use 'state' on a state-only env)")
         if self.spec.features != "plain" and layout is None:
             raise AgentConfigError(f"architecture {agent_cfg.architecture} needs an ObservationLayout")
+        if agent_cfg.critic == "privileged" and (privileged_layout is None or privileged_dim < 1):
+            raise AgentConfigError("critic='privileged' needs the env's privileged state (privileged_state=True) "
+                                   "and its PrivilegedLayout")
         self.dims = {"obs": obs_dim, "goal": goal_dim, "action": action_dim, "image": list(image_shape or [])}
+        if self.privileged_layout is not None:
+            self.dims["privileged"] = privileged_dim
         torch.manual_seed(seed)
-        in_dim = feature_dim(self.spec.features, obs_dim, goal_dim, layout)
+        in_dim = feature_dim(self.spec.features, obs_dim, goal_dim, layout, agent_cfg.camera_in_features)
         self.actor = Actor(self.spec, agent_cfg, in_dim, action_dim, layout)
-        self.critic = Critic(self.spec, agent_cfg, in_dim, action_dim)
+        if self.privileged_layout is None:
+            self.critic = Critic(self.spec, agent_cfg, in_dim, action_dim)
+            self.critic_normalizer = None
+        else:
+            critic_dim = int(privileged_features(torch.zeros(1, privileged_dim), torch.zeros(1, goal_dim),
+                                                 self.privileged_layout).shape[-1])
+            self.critic = Critic(self.spec, agent_cfg, critic_dim, action_dim, image=False)
+            self.critic_normalizer = Normalizer(critic_dim, ddpg_cfg.norm_std_floor, ddpg_cfg.norm_clip)
         self.actor_target, self.critic_target = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
         for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
             p.requires_grad_(False)
@@ -47,18 +67,36 @@ class DDPGAgent:
         self.reuse_critic_embedding = True
 
     # ------------------------------------------------------------------ features and actions
+    def _features(self, obs, goal) -> torch.Tensor:
+        return vector_features(self.spec.features, torch.as_tensor(obs, dtype=torch.float32),
+                               torch.as_tensor(goal, dtype=torch.float32), self.layout, self.cfg.camera_in_features)
+
+    def _critic_features(self, privileged, goal) -> torch.Tensor:
+        return privileged_features(torch.as_tensor(privileged, dtype=torch.float32),
+                                   torch.as_tensor(goal, dtype=torch.float32), self.privileged_layout)
+
     def raw_features(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            return vector_features(self.spec.features, torch.as_tensor(obs, dtype=torch.float32),
-                                   torch.as_tensor(goal, dtype=torch.float32), self.layout).numpy()
+            return self._features(obs, goal).numpy()
 
-    def _vec(self, obs, goal) -> torch.Tensor:
-        x = vector_features(self.spec.features, torch.as_tensor(obs, dtype=torch.float32),
-                            torch.as_tensor(goal, dtype=torch.float32), self.layout)
-        mean = torch.as_tensor(self.normalizer.mean, dtype=torch.float32)
-        std = torch.as_tensor(self.normalizer.std, dtype=torch.float32)
+    def update_normalizers(self, obs: np.ndarray, goal: np.ndarray, privileged: np.ndarray | None) -> None:
+        """Feed the running statistics with one episode's (relabelled) inputs."""
+        with torch.no_grad():
+            self.normalizer.update(self._features(obs, goal).numpy())
+            if self.critic_normalizer is not None:
+                self.critic_normalizer.update(self._critic_features(privileged, goal).numpy())
+
+    def _normalise(self, x: torch.Tensor, normalizer: Normalizer) -> torch.Tensor:
+        mean = torch.as_tensor(normalizer.mean, dtype=torch.float32)
+        std = torch.as_tensor(normalizer.std, dtype=torch.float32)
         c = self.ddpg.norm_clip
         return ((x - mean) / std).clamp(-c, c)
+
+    def _vec(self, obs, goal) -> torch.Tensor:
+        return self._normalise(self._features(obs, goal), self.normalizer)
+
+    def _critic_vec(self, privileged, goal) -> torch.Tensor:
+        return self._normalise(self._critic_features(privileged, goal), self.critic_normalizer)
 
     def _image(self, image) -> torch.Tensor | None:
         if not self.spec.image or image is None:
@@ -88,9 +126,9 @@ class DDPGAgent:
         return parts.index_copy(1, torch.arange(c0, c1), cam)
 
     def _pretanh_l2(self, grip_pre, cam_pre) -> torch.Tensor:
-        sq = [grip_pre.pow(2)]
-        if cam_pre is not None and (self.camera_mode == "learned" or self.cfg.camera_override == "random"):
-            sq.append(cam_pre.pow(2))
+        """On every head the actor has: an unused camera head (static or random pretraining) is held
+        near zero, so that it keeps the eye still when the curriculum hands the camera over."""
+        sq = [grip_pre.pow(2)] + ([cam_pre.pow(2)] if cam_pre is not None else [])
         return torch.cat(sq, dim=-1).mean()
 
     def _random_camera(self, n: int) -> torch.Tensor | None:
@@ -109,7 +147,10 @@ class DDPGAgent:
             a = np.clip(a + self.ddpg.noise_std * self.rng.normal(size=a.shape), -1, 1)
             rand = self.rng.uniform(size=len(a)) < self.ddpg.random_eps
             a[rand] = self.rng.uniform(-1, 1, size=(int(rand.sum()), a.shape[1]))
-            if self.camera_mode == "zero" and self.layout is not None:
+            # A static-camera architecture never moves its eye. Static-camera pretraining of an active
+            # agent (camera_override='zero') zeroes the camera inside the actor and explores after
+            # that, as the original did: exploration moves the eye and the critic learns camera actions.
+            if self.spec.camera == "zero" and self.layout is not None:
                 a[:, self.layout.camera_action[0] : self.layout.camera_action[1]] = 0.0
         return a
 
@@ -121,18 +162,26 @@ class DDPGAgent:
         action = torch.as_tensor(batch.action, dtype=torch.float32)
         reward = torch.as_tensor(batch.reward, dtype=torch.float32)
         terminal = torch.as_tensor(batch.terminal, dtype=torch.float32)
+        if self.critic_normalizer is None:
+            c_vec, c_next_vec, c_img, c_next_img = vec, next_vec, img, next_img
+        else:
+            if batch.privileged is None:
+                raise AgentConfigError("the privileged critic needs the replay's privileged states "
+                                       "(EpisodeReplay(..., privileged_dim=...))")
+            c_vec, c_next_vec = self._critic_vec(batch.privileged, batch.goal), self._critic_vec(batch.next_privileged, batch.goal)
+            c_img = c_next_img = None
         targets_train = self.cfg.batch_norm == "always_batch"
         with torch.no_grad():
             self.actor_target.train(targets_train)
             self.critic_target.train(targets_train)
             g, c = self.actor_target(next_vec, next_img)
             next_action = self._assemble(g, c, self._random_camera(len(reward)))
-            y = reward + d.gamma * (1.0 - terminal) * self.critic_target(next_vec, next_img, next_action)
+            y = reward + d.gamma * (1.0 - terminal) * self.critic_target(c_next_vec, c_next_img, next_action)
             if d.target_clip is not None:
                 y = y.clamp(*d.target_clip)
         self.critic.train()
-        embedding = self.critic.embed(img)
-        q = self.critic(vec, img, action, embedding=embedding)
+        embedding = self.critic.embed(c_img)
+        q = self.critic(c_vec, c_img, action, embedding=embedding)
         critic_loss = (q - y).pow(2).mean()
 
         self.actor.train()
@@ -143,7 +192,7 @@ class DDPGAgent:
         pi = self._assemble(g, c, camera_fill)
         # the critic's image embedding is reused (detached): one CNN pass per update for both losses
         reuse = embedding.detach() if (embedding is not None and self.reuse_critic_embedding) else None
-        actor_loss = -self.critic(vec, img, pi, embedding=reuse).mean() \
+        actor_loss = -self.critic(c_vec, c_img, pi, embedding=reuse).mean() \
             + d.action_l2 * self._pretanh_l2(g, c)
         values = {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
                   "q_mean": float(q.detach().mean())}
@@ -174,19 +223,22 @@ class DDPGAgent:
     def identity(self) -> dict:
         """What a checkpoint must match to load into this agent."""
         return {"architecture": self.cfg.architecture, "dims": self.dims, "hidden": self.cfg.hidden,
-                "n_layers": self.cfg.n_layers, "features": self.spec.features}
+                "n_layers": self.cfg.n_layers, "features": self.spec.features, "critic": self.cfg.critic,
+                "image_merge": self.cfg.image_merge, "camera_in_features": self.cfg.camera_in_features}
 
     def state_dict(self, optimizers: bool = True) -> dict:
         s = {"identity": self.identity(), "agent_config": asdict(self.cfg), "ddpg_config": asdict(self.ddpg),
              "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
              "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
              "normalizer": self.normalizer.state(), "updates": self.updates}
+        if self.critic_normalizer is not None:
+            s["critic_normalizer"] = self.critic_normalizer.state()
         if optimizers:
             s["actor_opt"], s["critic_opt"] = self.actor_opt.state_dict(), self.critic_opt.state_dict()
         return s
 
     def load_state_dict(self, s: dict, optimizers: bool = True) -> None:
-        mine, theirs = self.identity(), s.get("identity", {})
+        mine, theirs = self.identity(), {**LEGACY_IDENTITY, **s.get("identity", {})}
         # the camera policy may change along the curriculum (static-camera pretraining of an active
         # agent): architecture and shapes must match
         if mine != theirs:
@@ -200,6 +252,8 @@ class DDPGAgent:
         self.actor_target.load_state_dict(s["actor_target"])
         self.critic_target.load_state_dict(s["critic_target"])
         self.normalizer.load_state(s["normalizer"])
+        if self.critic_normalizer is not None:
+            self.critic_normalizer.load_state(s["critic_normalizer"])
         if optimizers and "actor_opt" in s:
             self.actor_opt.load_state_dict(s["actor_opt"])
             self.critic_opt.load_state_dict(s["critic_opt"])

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from control.agents.config import AgentConfig, ObservationLayout
+from control.agents.config import AgentConfig, ObservationLayout, PrivilegedLayout
 
 
 @dataclass(frozen=True)
@@ -44,28 +44,61 @@ ARCHITECTURES: dict[str, ArchSpec] = {
 }
 
 
-def vector_features(kind: str, obs: torch.Tensor, goal: torch.Tensor, layout: ObservationLayout | None) -> torch.Tensor:
+def vector_features(kind: str, obs: torch.Tensor, goal: torch.Tensor, layout: ObservationLayout | None,
+                    camera: bool = True) -> torch.Tensor:
+    """``camera``: append the camera xy (the paper's object-centric vector omits it)."""
     if kind == "plain" or layout is None:
         return torch.cat([obs, goal], dim=-1)
     h = obs[..., layout.gripper[0] : layout.gripper[1]]
     o = obs[..., layout.estimate[0] : layout.estimate[1]]
-    c = obs[..., layout.camera[0] : layout.camera[1]]
+    c = [obs[..., layout.camera[0] : layout.camera[1]]] if camera else []
     if kind == "object_centric":
-        return torch.cat([h - o, goal - o, c], dim=-1)
+        return torch.cat([h - o, goal - o, *c], dim=-1)
     if kind == "absolute":
-        return torch.cat([h, o, goal, c], dim=-1)
+        return torch.cat([h, o, goal, *c], dim=-1)
     if kind == "no_estimate":
-        return torch.cat([h, goal, c], dim=-1)
+        return torch.cat([h, goal, *c], dim=-1)
     raise ValueError(f"unknown features {kind!r}")
 
 
-def feature_dim(kind: str, obs_dim: int, goal_dim: int, layout: ObservationLayout | None) -> int:
-    return int(vector_features(kind, torch.zeros(1, obs_dim), torch.zeros(1, goal_dim), layout).shape[-1])
+def privileged_features(state: torch.Tensor, goal: torch.Tensor, layout: PrivilegedLayout) -> torch.Tensor:
+    """The privileged critic's input: gripper, goal, estimate ô and camera relative to the TRUE
+    object, each present distractor relative to it ((present, dx, dy), zeros when absent), and the
+    rest (visible fraction, steps since the last detection, ...) as it is. Goal terms are computed
+    here, after relabelling, never stored."""
+    def part(r):
+        return state[..., r[0] : r[1]]
+
+    cube = part(layout.cube)
+    d = part(layout.distractors)
+    d = d.reshape(*d.shape[:-1], -1, 3)
+    present = d[..., :1]
+    d_rel = torch.cat([present, present * (d[..., 1:] - cube.unsqueeze(-2))], dim=-1).flatten(-2)
+    return torch.cat([part(layout.gripper) - cube, goal - cube, part(layout.estimate) - cube,
+                      part(layout.camera) - cube, d_rel, part(layout.rest)], dim=-1)
+
+
+def feature_dim(kind: str, obs_dim: int, goal_dim: int, layout: ObservationLayout | None, camera: bool = True) -> int:
+    return int(vector_features(kind, torch.zeros(1, obs_dim), torch.zeros(1, goal_dim), layout, camera).shape[-1])
 
 
 def fc(n_in: int, n_out: int) -> nn.Sequential:
     """Fully connected + layer norm + ReLU (TASK_SPEC)."""
     return nn.Sequential(nn.Linear(n_in, n_out), nn.LayerNorm(n_out), nn.ReLU())
+
+
+def init_weights(net: nn.Module, cfg: AgentConfig, outputs: list[nn.Linear]) -> None:
+    """The original's initialisation ('original'): glorot-uniform weights and zero biases for every
+    conv and dense layer, the output layers uniform in +-final_init. 'torch' keeps PyTorch's."""
+    if cfg.weight_init != "original":
+        return
+    for m in net.modules():
+        if isinstance(m, (nn.Linear, nn.Conv2d)):
+            nn.init.xavier_uniform_(m.weight)
+            nn.init.zeros_(m.bias)
+    for m in outputs:
+        nn.init.uniform_(m.weight, -cfg.final_init, cfg.final_init)
+        nn.init.uniform_(m.bias, -cfg.final_init, cfg.final_init)
 
 
 class ImageEncoder(nn.Module):
@@ -88,9 +121,14 @@ class ImageEncoder(nn.Module):
 
 
 class Actor(nn.Module):
+    """Vector -> n_layers x FC (the trunk) -> heads. Where the image embedding enters is
+    ``AgentConfig.image_merge``: 'after_trunk' (the original) adds it to the trunk's output that
+    the image-reading heads see (full and gripper: every head; abstr: the camera head, one linear
+    layer); 'after_first' adds it after the first FC layer (abstr: camera head behind an FC layer)."""
+
     def __init__(self, spec: ArchSpec, cfg: AgentConfig, in_dim: int, action_dim: int, layout: ObservationLayout | None):
         super().__init__()
-        self.spec, H = spec, cfg.hidden
+        self.spec, self.merge, H = spec, cfg.image_merge, cfg.hidden
         self.encoder = ImageEncoder(cfg, H) if spec.image else None
         self.first = fc(in_dim, H)
         self.trunk = nn.Sequential(*[fc(H, H) for _ in range(cfg.n_layers - 1)])
@@ -101,36 +139,48 @@ class Actor(nn.Module):
             self.gripper_head = nn.Linear(H, g[1] - g[0])
             if spec.actor in ("full", "abstr"):
                 c = layout.camera_action if layout else (2, 4)
-                self.camera_branch = fc(H, H) if spec.actor == "abstr" else nn.Identity()
+                if spec.actor == "abstr" and self.merge == "after_first":
+                    self.camera_branch = fc(H, H)
                 self.camera_head = nn.Linear(H, c[1] - c[0])
+        init_weights(self, cfg, self.output_layers())
+
+    def output_layers(self) -> list[nn.Linear]:
+        return [m for name in ("head", "gripper_head", "camera_head") if isinstance(m := getattr(self, name, None), nn.Linear)]
 
     def forward(self, vec: torch.Tensor, image: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Pre-tanh outputs: (gripper or whole action, camera or None)."""
         emb = self.encoder(image) if self.encoder is not None else None
         x = self.first(vec)
-        if emb is not None and self.spec.actor in ("full", "gripper"):
+        early = self.merge == "after_first"
+        if emb is not None and early and self.spec.actor in ("full", "gripper"):
             x = x + emb  # element-wise addition of the image embedding (paper Fig. 1)
         x = self.trunk(x)
         if self.spec.actor == "plain":
             return self.head(x), None
+        if emb is not None and not early and self.spec.actor in ("full", "gripper"):
+            x = x + emb
         grip = self.gripper_head(x)
         if self.spec.actor == "full":
             return grip, self.camera_head(x)
         if self.spec.actor == "abstr":
-            return grip, self.camera_head(self.camera_branch(x + emb))
+            if early:
+                return grip, self.camera_head(self.camera_branch(x + emb))
+            return grip, self.camera_head(x + emb)
         return grip, None
 
 
 class Critic(nn.Module):
-    """vector -> FC (+ image embedding); action -> its own FC; concatenate -> 2 x FC -> Q."""
+    """vector -> FC (+ image embedding); action -> its own FC; concatenate -> 2 x FC -> Q.
+    A privileged critic is the same without the image (``image=False``) on simulator truth."""
 
-    def __init__(self, spec: ArchSpec, cfg: AgentConfig, in_dim: int, action_dim: int):
+    def __init__(self, spec: ArchSpec, cfg: AgentConfig, in_dim: int, action_dim: int, image: bool | None = None):
         super().__init__()
         H = cfg.hidden
-        self.encoder = ImageEncoder(cfg, H) if spec.image else None
+        self.encoder = ImageEncoder(cfg, H) if (spec.image if image is None else image) else None
         self.state = fc(in_dim, H)
         self.action = fc(action_dim, H)
         self.body = nn.Sequential(fc(2 * H, H), fc(H, H), nn.Linear(H, 1))
+        init_weights(self, cfg, [self.body[-1]])
 
     def embed(self, image: torch.Tensor | None) -> torch.Tensor | None:
         return self.encoder(image) if self.encoder is not None else None

@@ -27,6 +27,20 @@ class Batch(NamedTuple):
     action: np.ndarray
     reward: np.ndarray
     terminal: np.ndarray
+    privileged: np.ndarray | None = None
+    next_privileged: np.ndarray | None = None
+    """Simulator truth at t and t + 1 for a privileged critic (None when not stored)."""
+
+
+def her_goal_index(t: np.ndarray, n: np.ndarray, strategy: str, rng: np.random.Generator) -> np.ndarray:
+    """Index into an episode's achieved goals (0..n) of the goal that relabels step t:
+    'future' uniform in [t + 1, n] (the achieved goals after the step), 'final' n."""
+    t, n = np.asarray(t, np.int64), np.broadcast_to(np.asarray(n, np.int64), np.shape(t))
+    if strategy == "future":
+        return t + 1 + (rng.uniform(size=t.shape) * (n - t)).astype(np.int64)
+    if strategy == "final":
+        return n.copy()
+    raise ValueError(f"no relabelling for HER strategy {strategy!r}")
 
 
 @dataclass
@@ -39,6 +53,8 @@ class Episode:
     action: np.ndarray
     info: dict[str, np.ndarray]
     image: np.ndarray | None = None
+    privileged: np.ndarray | None = None
+    """Simulator truth per step (length + 1 entries) for a privileged critic."""
 
     @property
     def length(self) -> int:
@@ -47,7 +63,7 @@ class Episode:
 
 class EpisodeReplay:
     def __init__(self, cfg: HERConfig, max_episode_steps: int, obs_dim: int, goal_dim: int, action_dim: int,
-                 image_shape: tuple[int, ...] | None, batch_size: int):
+                 image_shape: tuple[int, ...] | None, batch_size: int, privileged_dim: int = 0):
         self.cfg, self.T = cfg, max_episode_steps
         self.capacity = max(1, cfg.capacity_transitions // max_episode_steps)
         if self.capacity * max_episode_steps < batch_size:
@@ -64,6 +80,7 @@ class EpisodeReplay:
         self.action = np.zeros((E, T, action_dim), np.float32)
         self.info = {k: np.zeros((E, T), np.float32) for k in cfg.info_keys}
         self.image = np.zeros((E, T + 1, *image_shape), np.uint8) if image_shape else None
+        self.privileged = np.zeros((E, T + 1, privileged_dim), np.float32) if privileged_dim else None
         self.length = np.zeros(E, np.int64)
         self.n_episodes = 0  # stored now
         self.next = 0
@@ -71,8 +88,7 @@ class EpisodeReplay:
 
     def memory_bytes(self) -> int:
         arrays = [self.obs, self.ag, self.goal, self.action, self.length, *self.info.values()]
-        if self.image is not None:
-            arrays.append(self.image)
+        arrays += [a for a in (self.image, self.privileged) if a is not None]
         return int(sum(a.nbytes for a in arrays))
 
     def describe(self) -> str:
@@ -97,6 +113,11 @@ class EpisodeReplay:
             self.info[k][i, :n] = ep.info[k]
         if self.image is not None:
             self.image[i, : n + 1] = ep.image
+        if self.privileged is not None:
+            if ep.privileged is None:
+                raise KeyError("episode lacks the 'privileged' observation that the privileged critic reads; "
+                               "make the env with privileged_state=True")
+            self.privileged[i, : n + 1] = ep.privileged
         self.length[i] = n
         self.next = (i + 1) % self.capacity
         self.n_episodes = min(self.n_episodes + 1, self.capacity)
@@ -113,10 +134,7 @@ class EpisodeReplay:
         goal = self.goal[e, t].copy()
         relabel = rng.uniform(size=batch_size) < self.cfg.relabel_fraction
         if relabel.any():
-            if self.cfg.strategy == "future":
-                future = t + 1 + (rng.uniform(size=batch_size) * (n - t)).astype(np.int64)  # in [t+1, n]
-            else:
-                future = n
+            future = her_goal_index(t, n, self.cfg.strategy, rng)
             goal[relabel] = self.ag[e[relabel], future[relabel]]
         next_ag = self.ag[e, t + 1]
         info = {k: v[e, t] for k, v in self.info.items()}
@@ -127,6 +145,8 @@ class EpisodeReplay:
             image=None if self.image is None else self.image[e, t],
             next_image=None if self.image is None else self.image[e, t + 1],
             goal=goal, action=self.action[e, t], reward=reward, terminal=terminal,
+            privileged=None if self.privileged is None else self.privileged[e, t],
+            next_privileged=None if self.privileged is None else self.privileged[e, t + 1],
         )
 
     # ------------------------------------------------------------------ persistence
@@ -136,10 +156,15 @@ class EpisodeReplay:
         s.update({f"info_{k}": v for k, v in self.info.items()})
         if self.image is not None:
             s["image"] = self.image
+        if self.privileged is not None:
+            s["privileged"] = self.privileged
         return s
 
     def load_state(self, s: dict[str, np.ndarray]) -> None:
-        for name in ("obs", "ag", "goal", "action", "length"):
+        names = ("obs", "ag", "goal", "action", "length") + (("privileged",) if self.privileged is not None else ())
+        for name in names:
+            if name not in s:
+                raise ValueError(f"saved replay has no {name!r}: it was saved by another configuration")
             if s[name].shape != getattr(self, name).shape:
                 raise ValueError(f"saved replay has {name} of shape {s[name].shape}, expected {getattr(self, name).shape}")
             getattr(self, name)[...] = s[name]

@@ -10,6 +10,7 @@ Works on any gymnasium goal env with Box observations: the env is given as a fac
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import tempfile
@@ -24,9 +25,16 @@ import torch
 
 from control.agents.config import AgentConfigError
 from control.agents.ddpg import DDPGAgent
-from control.agents.replay import Episode, EpisodeReplay
+from control.agents.replay import Episode, EpisodeReplay, her_goal_index
 
 CHECKPOINT_VERSION = 1
+
+
+def training_episode_seed(seed: int, episode: int) -> int:
+    """The scene seed of training episode ``episode`` (0, 1, ...) of a run with ``seed``: a function of
+    the two alone, so evaluation never shifts the training scenes, different seeds see different
+    scenes, and a resumed run collects exactly the scenes the uninterrupted one would."""
+    return int(np.random.SeedSequence([int(seed), int(episode)]).generate_state(1, np.uint32)[0])
 
 
 @dataclass(frozen=True)
@@ -95,9 +103,10 @@ def run_episodes(envs: gym.vector.VectorEnv, agent: DDPGAgent | None, explore: b
     ``agent=None`` acts uniformly at random."""
     n = envs.num_envs
     obs, _ = envs.reset(seed=seeds)
-    has_image = "image" in obs
+    has_image, has_priv = "image" in obs, "privileged" in obs
     rec = [{"obs": [obs["observation"][i]], "ag": [obs["achieved_goal"][i]], "goal": [], "action": [],
             "img": [obs["image"][i]] if has_image else None, "info": {k: [] for k in info_keys},
+            "priv": [obs["privileged"][i]] if has_priv else None,
             "ret": 0.0, "success": False, "vis": [], "det": []} for i in range(n)]
     done = np.zeros(n, bool)
     action_dim = envs.single_action_space.shape[0]
@@ -119,6 +128,8 @@ def run_episodes(envs: gym.vector.VectorEnv, agent: DDPGAgent | None, explore: b
             r["action"].append(actions[i])
             if has_image:
                 r["img"].append(o["image"])
+            if has_priv:
+                r["priv"].append(o["privileged"])
             for k in info_keys:
                 r["info"][k].append(float(inf[k]))
             r["ret"] += float(reward[i])
@@ -131,7 +142,8 @@ def run_episodes(envs: gym.vector.VectorEnv, agent: DDPGAgent | None, explore: b
     episodes = [Episode(obs=np.array(r["obs"], np.float32), achieved_goal=np.array(r["ag"], np.float32),
                         desired_goal=np.array(r["goal"], np.float32), action=np.array(r["action"], np.float32),
                         info={k: np.array(v, np.float32) for k, v in r["info"].items()},
-                        image=np.array(r["img"], np.uint8) if has_image else None) for r in rec]
+                        image=np.array(r["img"], np.uint8) if has_image else None,
+                        privileged=np.array(r["priv"], np.float32) if has_priv else None) for r in rec]
     stats = EpisodeStats([r["success"] for r in rec], [r["ret"] for r in rec], [len(r["action"]) for r in rec],
                          [v for r in rec for v in r["vis"]], [d for r in rec for d in r["det"]])
     return episodes, stats
@@ -148,17 +160,33 @@ def save_atomic(obj, path: Path) -> None:
             os.remove(tmp)
 
 
+def write_text_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
 class Trainer:
     """Owns the agent, the replay, the envs and the run folder of one training stage."""
 
     def __init__(self, make_env: Callable[[], gym.Env], reward_fns: tuple[Callable, Callable], agent: DDPGAgent,
                  replay: EpisodeReplay, loop: LoopConfig, run_dir: Path, config_record: dict, seed: int = 0,
-                 log: Callable[[str], None] = print):
+                 log: Callable[[str], None] = print, on_event: Callable[[str, int], None] | None = None):
+        """``on_event(name, epoch)`` is called at 'epoch_end' (evaluated, nothing written yet),
+        'checkpoint_saved' (checkpoint written, progress.csv not yet) and 'row_logged'."""
         self.make_env, (self.compute_reward, self.compute_terminated) = make_env, reward_fns
         self.agent, self.replay, self.loop, self.run_dir = agent, replay, loop, Path(run_dir)
         self.config_record, self.seed, self.log = config_record, seed, log
         self.rng = np.random.default_rng(seed)
         self.epoch, self.env_steps, self.wall_s = 0, 0, 0.0
+        self.history: list[dict] = []
+        """progress.csv's rows; saved in the checkpoint, so the CSV always matches it."""
+        self.on_event = on_event or (lambda name, epoch: None)
         self.run_dir.mkdir(parents=True, exist_ok=True)
 
     # ------------------------------------------------------------------ checkpoints
@@ -174,7 +202,7 @@ class Trainer:
             "version": CHECKPOINT_VERSION, "epoch": self.epoch, "env_steps": self.env_steps, "wall_s": self.wall_s,
             "agent": self.agent.state_dict(), "rng": self.rng.bit_generator.state,
             "agent_rng": self.agent.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-            "config": json.loads(json.dumps(self.config_record, default=str)),
+            "config": json.loads(json.dumps(self.config_record, default=str)), "history": self.history,
         }, self.checkpoint_path)
 
     def resume(self) -> bool:
@@ -184,6 +212,8 @@ class Trainer:
         ck = load_checkpoint(self.checkpoint_path)
         self.agent.load_state_dict(ck["agent"], optimizers=True)
         self.epoch, self.env_steps, self.wall_s = ck["epoch"], ck["env_steps"], ck["wall_s"]
+        self.history = list(ck.get("history", []))
+        self._write_progress()  # drops a row logged after the checkpoint it belongs to was lost
         self.rng.bit_generator.state = ck["rng"]
         self.agent.rng.bit_generator.state = ck["agent_rng"]
         torch.set_rng_state(ck["torch_rng"])
@@ -205,15 +235,17 @@ class Trainer:
 
     # ------------------------------------------------------------------ loop
     def _update_normalizer(self, episodes: list[Episode]) -> None:
+        """The statistics of the inputs the updates will see: each step with its goal relabelled
+        the way the replay relabels (same strategy and fraction)."""
+        her = self.replay.cfg
         for ep in episodes:
             n = ep.length
-            t = np.arange(n)
             goals = ep.desired_goal.copy()
-            if self.replay.cfg.relabel_fraction > 0:
-                relabel = self.rng.uniform(size=n) < self.replay.cfg.relabel_fraction
-                future = t + 1 + (self.rng.uniform(size=n) * (n - t)).astype(int)
+            if her.relabel_fraction > 0:
+                relabel = self.rng.uniform(size=n) < her.relabel_fraction
+                future = her_goal_index(np.arange(n), n, her.strategy, self.rng)
                 goals[relabel] = ep.achieved_goal[future[relabel]]
-            self.agent.normalizer.update(self.agent.raw_features(ep.obs[:n], goals))
+            self.agent.update_normalizers(ep.obs[:n], goals, None if ep.privileged is None else ep.privileged[:n])
 
     def evaluate(self, envs) -> dict:
         stats = EpisodeStats([], [], [], [], [])
@@ -236,8 +268,6 @@ class Trainer:
         writer = SummaryWriter(str(self.run_dir / "tb"))
         try:
             rounds = -(-loop.episodes_per_cycle // loop.n_envs)
-            first_seed = [self.seed * 1000 + self.epoch * 100 + i for i in range(loop.n_envs)]
-            seeded = False
             while self.epoch < loop.epochs:
                 t0 = time.perf_counter()
                 collect_s = update_s = 0.0
@@ -246,10 +276,9 @@ class Trainer:
                     tc = time.perf_counter()
                     for _ in range(rounds):
                         warm = self.replay.total_episodes < loop.warmup_episodes
-                        eps, s = run_episodes(envs, None if warm else self.agent, explore=True,
-                                              seeds=None if seeded else first_seed, info_keys=self.replay.cfg.info_keys,
-                                              rng=self.rng)
-                        seeded = True
+                        seeds = [training_episode_seed(self.seed, self.replay.total_episodes + i) for i in range(loop.n_envs)]
+                        eps, s = run_episodes(envs, None if warm else self.agent, explore=True, seeds=seeds,
+                                              info_keys=self.replay.cfg.info_keys, rng=self.rng)
                         for ep in eps:
                             self.replay.add(ep)
                             self.env_steps += ep.length
@@ -267,7 +296,7 @@ class Trainer:
                     update_s += time.perf_counter() - tu
                     if progress:
                         progress(cycle + 1, loop.cycles_per_epoch, self.epoch)
-                evaluation = self.evaluate(envs)
+                evaluation = self.evaluate(envs)  # seeded scenes: the training envs' next scenes do not depend on it
                 self.epoch += 1
                 self.wall_s += time.perf_counter() - t0
                 row = {"epoch": self.epoch, "env_steps": self.env_steps, "wall_s": round(self.wall_s, 1),
@@ -276,9 +305,13 @@ class Trainer:
                        "updates": self.agent.updates, "collect_s": round(collect_s, 1), "update_s": round(update_s, 1)}
                 for k in ("critic_loss", "actor_loss", "q_mean"):  # same columns every epoch
                     row[k] = round(float(np.mean([l[k] for l in losses])), 5) if losses else float("nan")
-                self._log_row(row, writer)
+                self.history.append(row)
                 history.append(row)
-                self.save()
+                self.on_event("epoch_end", self.epoch)
+                self.save()  # the checkpoint holds the rows: a resumed run rewrites progress.csv from it
+                self.on_event("checkpoint_saved", self.epoch)
+                self._log_row(row, writer)
+                self.on_event("row_logged", self.epoch)
                 self.log(f"epoch {self.epoch}/{loop.epochs}: success {evaluation['success_rate']:.2f} "
                          f"(train {row['train_success_rate']:.2f}), env steps {self.env_steps}, {self.wall_s / 60:.1f} min")
         finally:
@@ -286,14 +319,19 @@ class Trainer:
             writer.close()
         return history
 
+    def _write_progress(self) -> None:
+        """progress.csv = the checkpoint's rows, written atomically (never a duplicated or lost row)."""
+        if not self.history:
+            (self.run_dir / "progress.csv").unlink(missing_ok=True)
+            return
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(self.history[0]), extrasaction="ignore", lineterminator="\n")
+        w.writeheader()
+        w.writerows(self.history)
+        write_text_atomic(self.run_dir / "progress.csv", buf.getvalue())
+
     def _log_row(self, row: dict, writer) -> None:
-        path = self.run_dir / "progress.csv"
-        new = not path.exists()
-        with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(row), extrasaction="ignore")
-            if new:
-                w.writeheader()
-            w.writerow(row)
+        self._write_progress()
         for k, v in row.items():
             if k.startswith("eval_") or k.endswith("_loss") or k == "q_mean":
                 writer.add_scalar(f"{k}/env_steps", v, row["env_steps"])

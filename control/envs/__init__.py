@@ -6,7 +6,7 @@
 
 from gymnasium.envs.registration import register, registry
 
-from control.envs.push_env import CAMERA_MODES, OBSERVATION_FIELDS, OccludedPushEnv, PushEnvConfig
+from control.envs.push_env import CAMERA_MODES, OBSERVATION_FIELDS, OccludedPushEnv, PushEnvConfig, privileged_fields
 
 ENV_IDS = {
     "OccludedPush-v0": dict(with_distractors=False),
@@ -20,4 +20,4 @@ for _id, _kwargs in ENV_IDS.items():
         # The env truncates itself at max_episode_steps (config), so no TimeLimit wrapper.
         register(id=_id, entry_point="control.envs.push_env:OccludedPushEnv", kwargs=_kwargs)
 
-__all__ = ["CAMERA_MODES", "ENV_IDS", "OBSERVATION_FIELDS", "OccludedPushEnv", "PushEnvConfig"]
+__all__ = ["CAMERA_MODES", "ENV_IDS", "OBSERVATION_FIELDS", "OccludedPushEnv", "PushEnvConfig", "privileged_fields"]

@@ -26,6 +26,16 @@ CAMERA_MODES = ("static", "active", "random")
 OBSERVATION_FIELDS = ("gripper_x", "gripper_y", "cube_est_x", "cube_est_y", "camera_x", "camera_y", "detected")
 
 
+def privileged_fields(n_distractor_slots: int) -> tuple[str, ...]:
+    """Layout of the ``privileged`` observation (simulator truth for an asymmetric critic): true
+    gripper and cube xy, the estimate ô, the camera xy, (present, x, y) per distractor slot, the
+    visible fraction, the steps since the last detection (/ max_episode_steps, 1 before the first)
+    and whether this step detected the cube."""
+    slots = tuple(f"distractor{i}_{k}" for i in range(n_distractor_slots) for k in ("present", "x", "y"))
+    return ("gripper_x", "gripper_y", "cube_x", "cube_y", "cube_est_x", "cube_est_y", "camera_x", "camera_y",
+            *slots, "visible_fraction", "steps_since_detection", "detected")
+
+
 @dataclass(frozen=True)
 class PushEnvConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -34,6 +44,9 @@ class PushEnvConfig:
     state_only: bool = False
     """The learner's proof setting: the TRUE cube xy is observed as ô and no image is rendered
     (the observation has no 'image' key)."""
+    privileged_state: bool = False
+    """Add the ``privileged`` observation (simulator truth, see privileged_fields) for an asymmetric
+    critic; the policy never reads it."""
     camera_mode: str = "active"
     """'static': camera action ignored (zero); 'active': executed as given; 'random': the
     executed camera action is uniform in [-1, 1]^2 whatever the agent outputs."""
@@ -121,10 +134,14 @@ class OccludedPushEnv(gym.Env):
         }
         if self.config.state_only:
             del obs_spaces["image"]
+        if self.config.privileged_state:
+            self.privileged_fields = privileged_fields(len(w.distractors))
+            obs_spaces["privileged"] = spaces.Box(-np.inf, np.inf, shape=(len(self.privileged_fields),), dtype=np.float32)
         self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._steps = 0
         self._estimate: np.ndarray | None = None
+        self._since_detection = self.config.max_episode_steps
         self._last_info: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ gymnasium API
@@ -137,6 +154,7 @@ class OccludedPushEnv(gym.Env):
         self.detector.reset(self.np_random)
         self._steps = 0
         self._estimate = None
+        self._since_detection = self.config.max_episode_steps
         obs, info = self._observe(np.zeros(2))
         return obs, info
 
@@ -232,6 +250,15 @@ class OccludedPushEnv(gym.Env):
         }
         if cfg.state_only:
             del obs["image"]
+        if cfg.privileged_state:
+            T = cfg.max_episode_steps
+            self._since_detection = 0 if detected else min(self._since_detection + 1, T)
+            scene = world.scene
+            slots = [v for present, xy in zip(scene.distractor_present, scene.distractor_xy)
+                     for v in ((1.0, *xy) if present else (0.0, 0.0, 0.0))]
+            obs["privileged"] = np.array([*gripper, *cube, *self._estimate, *world.camera_xy, *slots,
+                                          view.visible_fraction, self._since_detection / T, float(detected)],
+                                         dtype=np.float32)
         info = {
             "is_success": bool(np.linalg.norm(cube - goal) < cfg.success_radius_m),
             "visible_fraction": float(view.visible_fraction),

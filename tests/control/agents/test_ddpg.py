@@ -3,7 +3,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +42,70 @@ def test_critic_fits_a_constant_target_with_clipping():
     assert losses[-1] < 0.2 * losses[0]
 
 
+def test_td_targets_are_clipped_and_terminal_steps_do_not_bootstrap():
+    """Targets y = clip(r + gamma (1 - terminal) Q'(s', pi'(s'))): a Q' far outside the range is cut
+    to its bounds, and a terminal transition's target is its reward whatever Q' says."""
+    agent = _agent(target_clip=(-50.0, 0.0), gamma=0.98)
+    n = 64
+    batch = _batch(n)._replace(reward=np.where(np.arange(n) < 32, -1.0, 0.0).astype(np.float32),
+                               terminal=(np.arange(n) % 2).astype(np.float32))
+    seen = {}
+
+    def fake_target(vec, image, action, embedding=None):
+        return torch.where(torch.arange(len(vec)) % 4 < 2, torch.tensor(1e4), torch.tensor(-1e4))
+
+    agent.critic_target.forward = fake_target
+    real = agent.critic.forward
+
+    def spy(vec, image, action, embedding=None):
+        q = real(vec, image, action, embedding=embedding)
+        if "q" not in seen:
+            seen["q"] = q.detach()
+        return q
+
+    agent.critic.forward = spy
+    agent.ddpg = DDPGConfig(target_clip=(-50.0, 0.0), gamma=0.98, tau=0.05)
+    loss = agent.update(batch)["critic_loss"]
+    i = np.arange(n)
+    reward, terminal = batch.reward, batch.terminal
+    q_next = np.where(i % 4 < 2, 1e4, -1e4)
+    y = np.clip(reward + 0.98 * (1 - terminal) * q_next, -50.0, 0.0)
+    assert set(np.unique(y[terminal == 0])) == {-50.0, 0.0}  # both bounds reached
+    np.testing.assert_array_equal(y[terminal == 1], reward[terminal == 1])  # no bootstrap
+    assert loss == pytest.approx(float(((seen["q"].numpy() - y) ** 2).mean()), rel=1e-5)
+
+
+def test_privileged_critic_reads_simulator_truth_and_no_image():
+    from control.agents import PrivilegedLayout
+
+    layout = PrivilegedLayout(gripper=(0, 2), cube=(2, 4), estimate=(4, 6), camera=(6, 8), distractors=(8, 14),
+                              rest=(14, 17))
+    agent = DDPGAgent(AgentConfig(architecture="cam-active-abstr", critic="privileged"), DDPGConfig(), 7, 2, 4,
+                      ObservationLayout(), (64, 64, 3), seed=0, privileged_layout=layout, privileged_dim=17)
+    assert agent.critic.encoder is None and agent.actor.encoder is not None
+    rng = np.random.default_rng(0)
+    priv = rng.uniform(-1, 1, (64, 17)).astype(np.float32)
+    priv[:, 8] = 1.0; priv[:, 11] = 0.0  # distractor slot 0 present, slot 1 absent
+    batch = _batch()._replace(privileged=priv, next_privileged=priv)
+    agent.update_normalizers(batch.obs, batch.goal, priv)
+    before = [p.clone() for p in agent.actor.parameters()]
+    agent.update(batch)
+    assert any(not torch.equal(b, p) for b, p in zip(before, agent.actor.parameters()))  # the actor learns through Q
+    from control.agents.networks import privileged_features
+
+    f = privileged_features(torch.as_tensor(priv), torch.as_tensor(batch.goal), layout).numpy()
+    cube = priv[:, 2:4]
+    np.testing.assert_allclose(f[:, 0:2], priv[:, 0:2] - cube, atol=1e-6)  # gripper - cube
+    np.testing.assert_allclose(f[:, 2:4], batch.goal - cube, atol=1e-6)  # goal - cube, after relabelling
+    np.testing.assert_allclose(f[:, 8:11], np.c_[np.ones(64), priv[:, 9:11] - cube], atol=1e-6)
+    np.testing.assert_array_equal(f[:, 11:14], 0.0)  # an absent slot is zeros
+    np.testing.assert_array_equal(f[:, 14:], priv[:, 14:])
+    with pytest.raises(AgentConfigError, match="privileged"):
+        agent.update(_batch())  # a replay without privileged states
+    with pytest.raises(AgentConfigError, match="privileged_state=True"):
+        DDPGAgent(AgentConfig(critic="privileged"), DDPGConfig(), 7, 2, 4, ObservationLayout(), (64, 64, 3))
+
+
 def test_checkpoint_of_another_architecture_is_refused():
     a, b = _agent("cam-active-abstr"), _agent("cam-active-full")
     with pytest.raises(AgentConfigError, match="another agent"):
@@ -66,29 +129,28 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
-def test_kill_9_during_training_loses_at_most_one_epoch(tmp_path):
+@pytest.mark.parametrize("kill_at", ["epoch_end", "checkpoint_saved", "row_logged"])
+def test_kill_9_at_any_point_of_an_epoch_resumes_without_duplicate_or_missing_rows(tmp_path, kill_at):
+    """SIGKILL before the checkpoint, between checkpoint and progress row, and after the row: the
+    checkpoint left behind loads, and the resumed run logs each epoch exactly once."""
+    from control.agents import load_checkpoint
+
     run = tmp_path / "run"
-    cmd = [sys.executable, "-m", "tests.control.agents.toy_run", str(run), "4"]
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    deadline = time.time() + 120
-    while time.time() < deadline and not (run / "progress.csv").exists():
-        time.sleep(0.2)
-    while time.time() < deadline and len(_rows(run / "progress.csv")) < 2:
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    done_before = len(_rows(run / "progress.csv"))
-    assert done_before >= 2, proc.stdout.read().decode()
-    assert not list(run.glob(".*.tmp"))  # no half-written checkpoint left
+    cmd = [sys.executable, "-m", "tests.control.agents.toy_run", str(run), "3", "0", "4"]
+    env = dict(os.environ, PYTHONPATH=str(REPO), TOY_KILL_AT=f"{kill_at}:2")
+    killed = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert killed.returncode == -signal.SIGKILL, killed.stdout + killed.stderr
+    ck = load_checkpoint(run / "checkpoint.pt")  # intact and loadable
+    assert ck["epoch"] == (1 if kill_at == "epoch_end" else 2)
+    env.pop("TOY_KILL_AT")
     out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "resumed" in out.stdout
-    epochs = [int(r["epoch"]) for r in _rows(run / "progress.csv")]
-    # every epoch is logged once or, for the one interrupted before its checkpoint, redone once
-    assert epochs[-1] == 4 and sorted(set(epochs)) == [1, 2, 3, 4] and len(epochs) - 4 <= 1
-    steps = [int(r["env_steps"]) for r in _rows(run / "progress.csv")]
-    assert steps[-1] == 4 * 10 * 4 * 10 or steps[-1] > steps[0]
+    assert f"resumed {run / 'checkpoint.pt'}: epoch {ck['epoch']}" in out.stdout
+    rows = _rows(run / "progress.csv")
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
+    # 4 cycles x 4 episodes of the toy env's 10 steps per epoch (success ends some early)
+    steps = [int(r["env_steps"]) for r in rows]
+    assert steps == sorted(steps) and steps[-1] <= 3 * 4 * 4 * 10 and steps[0] >= 4 * 4
 
 
 @pytest.mark.slow

@@ -67,8 +67,65 @@ def test_camera_policies_static_random_and_override():
     assert np.all(static[:, 2:] == 0)
     rand = _agent("cam-random").act(obs, goal, img, explore=False)
     assert rand[:, 2:].std() > 0.4  # uniform in [-1, 1]: std 0.577
-    override = _agent("cam-active-abstr", camera_override="zero").act(obs, goal, img, explore=True)
-    assert np.all(override[:, 2:] == 0)
+    zero = _agent("cam-active-abstr", camera_override="zero")
+    assert np.all(zero.act(obs, goal, img, explore=False)[:, 2:] == 0)  # the eye is still when acting
+
+
+def test_static_pretraining_explores_the_camera_as_the_original():
+    """camera_override='zero' zeroes the camera inside the actor; exploration comes after, so the
+    random steps move the eye (the critic learns camera actions) and the rest carry only noise."""
+    obs, goal, img = _inputs(2000)
+    agent = _agent("cam-active-abstr", camera_override="zero")
+    cam = agent.act(obs, goal, img, explore=True)[:, 2:]
+    moved = np.abs(cam).max(axis=1) > 5 * agent.ddpg.noise_std
+    assert 0.15 < moved.mean() < 0.25  # the random_eps = 0.2 uniform steps
+    assert cam[moved].std() > 0.4  # uniform in [-1, 1]
+    assert np.abs(cam[~moved]).max() <= 5 * agent.ddpg.noise_std  # elsewhere zero + N(0, noise_std)
+    static = _agent("cam-static").act(obs, goal, img, explore=True)
+    assert np.all(static[:, 2:] == 0)  # a static architecture's eye never moves
+
+
+@pytest.mark.parametrize("arch", ["cam-active-abstr", "cam-active-full", "cam-static", "state"])
+def test_untrained_actor_outputs_near_zero_actions(arch):
+    """Output layers uniform in +-3e-3 (the original): no drift of the eye before training."""
+    agent = _agent(arch)
+    obs, goal, img = _inputs(64)
+    a = agent.act(obs * 3, goal * 3, None if arch == "state" else img, explore=False)
+    assert np.abs(a).max() < 0.05
+    torch_init = _agent(arch, weight_init="torch")
+    assert np.abs(torch_init.act(obs * 3, goal * 3, None if arch == "state" else img, explore=False)).max() > 0.05
+
+
+def test_image_embedding_enters_after_the_trunk():
+    obs, goal, img = _inputs()
+    for arch in ("cam-active-abstr", "cam-active-full", "cam-static"):
+        agent = _agent(arch)
+        actor = agent.actor.eval()
+        vec, image = agent._vec(obs, goal), torch.as_tensor(img)
+        with torch.no_grad():
+            grip, cam = actor(vec, image)
+            trunk, emb = actor.trunk(actor.first(vec)), actor.encoder(image)
+            want_grip = actor.gripper_head(trunk if arch == "cam-active-abstr" else trunk + emb)
+            torch.testing.assert_close(grip, want_grip)
+            if arch != "cam-static":
+                torch.testing.assert_close(cam, actor.camera_head(trunk + emb))  # one linear layer on trunk + image
+        assert not hasattr(actor, "camera_branch")
+        n_fc = sum(isinstance(m, torch.nn.LayerNorm) for m in actor.modules())
+        assert n_fc == 3  # the 3-layer trunk, no extra FC layer in any head
+    legacy = _agent("cam-active-abstr", image_merge="after_first")
+    assert hasattr(legacy.actor, "camera_branch")
+
+
+def test_camera_xy_in_the_features_is_a_setting():
+    obs = torch.tensor([[1.0, 2.0, 0.5, 0.5, 9.0, 8.0, 1.0]])
+    g = torch.tensor([[3.0, 1.0]])
+    np.testing.assert_allclose(vector_features("object_centric", obs, g, LAYOUT, camera=False), [[0.5, 1.5, 2.5, 0.5]])
+    with_cam, without = _agent("cam-static"), _agent("cam-static", camera_in_features=False)
+    assert with_cam.normalizer.sum.size == 6 and without.normalizer.sum.size == 4
+    o, goal, img = _inputs()
+    moved = o.copy()
+    moved[:, 4:6] += 0.5  # another camera xy
+    np.testing.assert_array_equal(without.act(o, goal, img, False), without.act(moved, goal, img, False))
 
 
 def test_random_camera_override_moves_the_eye_at_random_and_holds_the_head_near_zero():
@@ -80,7 +137,8 @@ def test_random_camera_override_moves_the_eye_at_random_and_holds_the_head_near_
     assert float(agent._pretanh_l2(grip, cam)) == pytest.approx(2.0)  # the unused head is penalised
     learned = _agent("cam-active-abstr")
     assert float(learned._pretanh_l2(grip, cam)) == pytest.approx(2.0)
-    assert float(_agent("cam-active-abstr", camera_override="zero")._pretanh_l2(grip, cam)) == 0.0
+    # the unused head of static pretraining is held near zero too (it keeps the eye still at the switch)
+    assert float(_agent("cam-active-abstr", camera_override="zero")._pretanh_l2(grip, cam)) == pytest.approx(2.0)
     with pytest.raises(AgentConfigError, match="camera_override"):
         AgentConfig(camera_override="wiggle")
 
