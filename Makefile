@@ -26,7 +26,7 @@ setup:
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
-## test-slow: the long checks only
+## test-slow: the long checks only (the learner's it-learns check, the rl and detector smoke chains; CI runs them)
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
 

@@ -1,5 +1,5 @@
 """Render the detector's dataset: random-camera scenes of the distractor task with the cube's
-amodal box (TASK_SPEC "Detector", paper Sec. 3).
+amodal box (docs/spec.md "Detector", paper Sec. 3).
 
 Layout of a dataset folder::
 

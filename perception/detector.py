@@ -80,7 +80,7 @@ def paper_detection_curve(slope: float = 4.6, gain: float = 0.1, offset: float =
 
 
 def paper_sigma_curve(sigma_px: float = 1.0) -> PiecewiseLinear:
-    """Box noise std sigma (1 - v) per coordinate (TASK_SPEC): none on a fully visible cube."""
+    """Box noise std sigma (1 - v) per coordinate (docs/spec.md): none on a fully visible cube."""
     return PiecewiseLinear((0.0, 1.0), (sigma_px, 0.0))
 
 

@@ -37,7 +37,7 @@ def versions() -> dict:
 
 
 def run_info(**extra) -> dict:
-    """Self-description stored with every artifact (DESIGN convention 10)."""
+    """Self-description stored with every artifact (docs/design.md, convention 10)."""
     return {"git_sha": git_sha(), "versions": versions(), **extra}
 
 

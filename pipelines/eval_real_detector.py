@@ -5,7 +5,7 @@
 For every (variant, seed) whose last curriculum stage has a checkpoint, runs N deterministic episodes
 (default 100) in distractor scenes three times, on the same scenes (episode i uses seed eval_seed + i):
   real        the Faster R-CNN of `make detector` (detected when its top score >= the threshold;
-              before the first detection the estimate is the gripper xy, TASK_SPEC);
+              before the first detection the estimate is the gripper xy, docs/spec.md);
   simulated   the paper's simulated detector p(v), the one the policies trained with;
   calibrated  the simulated detector fitted to the real one (calibration.json of `make detector`).
 Writes artifacts/<preset>/eval/<variant>/seed<k>/eval.json (per-episode records and summaries), GIF

@@ -21,7 +21,7 @@ import numpy as np
 from data.generate import write_atomic
 from pipelines.common import PRESETS, artifacts_dir
 
-#: TASK_SPEC "Variants to run" (+ the no-pretraining active run of Fig. 2a, + ours: moving-eye pretraining).
+#: docs/spec.md "Variants to run" (+ the no-pretraining active run of Fig. 2a, + ours: moving-eye pretraining).
 GRID = ("cam-static", "cam-static-absolute", "cam-static-image", "cam-active-abstr", "cam-active-full", "cam-random",
         "cam-active-abstr-vis", "cam-active-abstr-scratch", "cam-active-abstr-nopretrain", "cam-active-abstr-randpre")
 TABLE1 = ("cam-active-abstr", "cam-active-abstr-vis", "cam-active-full", "cam-random", "cam-static")

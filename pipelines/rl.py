@@ -15,7 +15,7 @@ import argparse
 import functools
 import json
 import sys
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -51,7 +51,7 @@ def _chain(active: bool, distractor_kwargs: dict | None = None) -> tuple[Stage, 
     return tuple(stages)
 
 
-#: variant -> (architecture, curriculum). TASK_SPEC "Variants to run".
+#: variant -> (architecture, curriculum). docs/spec.md "Variants to run".
 VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     "cam-static": ("cam-static", _chain(False)),
     "cam-static-absolute": ("cam-static-absolute", _chain(False)),
@@ -125,6 +125,37 @@ PRESET_CONFIGS = {
         finetune_epochs=100,
     ),
 }
+
+
+def apply_settings(preset: RLPreset, settings: list[str]) -> RLPreset:
+    """``SECTION.FIELD=VALUE`` overrides of a preset (``--set``): sections agent, ddpg, her, loop,
+    state_agent, state_ddpg, state_loop, or finetune_epochs alone. VALUE is JSON (numbers, true,
+    null, [a, b]) or a bare string."""
+    sections = {f.name for f in fields(RLPreset)}
+    for item in settings:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise AgentConfigError(f"--set {item!r}: expected SECTION.FIELD=VALUE, e.g. agent.critic=privileged")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        value = tuple(value) if isinstance(value, list) else value
+        section, _, name = key.partition(".")
+        if section not in sections:
+            raise AgentConfigError(f"--set {item!r}: unknown section {section!r}; choose one of {sorted(sections)}")
+        if not name:
+            preset = replace(preset, **{section: value})
+            continue
+        cfg = getattr(preset, section)
+        names = {f.name for f in fields(cfg)}
+        if name not in names:
+            raise AgentConfigError(f"--set {item!r}: {section} has no field {name!r}; fields: {sorted(names)}")
+        try:
+            preset = replace(preset, **{section: replace(cfg, **{name: value})})
+        except (TypeError, ValueError) as e:
+            raise AgentConfigError(f"--set {item!r}: {e}") from None
+    return preset
 
 
 def layout_of(env) -> ObservationLayout:
@@ -243,8 +274,9 @@ def _cycle_progress():
     return update
 
 
-def stage_dir(preset: str, variant: str, seed: int, stage: str) -> Path:
-    return artifacts_dir(preset) / "rl" / variant / f"seed{seed}" / stage
+def stage_dir(preset: str, variant: str, seed: int, stage: str, tag: str = "") -> Path:
+    """artifacts/<preset>/rl/<variant>[+<tag>]/seed<k>/<stage>: a tag keeps an ablation's runs apart."""
+    return artifacts_dir(preset) / "rl" / (f"{variant}+{tag}" if tag else variant) / f"seed{seed}" / stage
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -257,6 +289,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--init", type=Path, default=None, help="start the first stage from this checkpoint.pt")
     p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs per stage")
     p.add_argument("--n-envs", type=int, default=None)
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override one number of the preset, e.g. --set agent.critic=privileged --set ddpg.batch_size=256 "
+                        "(recorded in config.json); repeatable")
+    p.add_argument("--tag", default="", help="run folder <variant>+<tag> (keeps an ablation apart from the preset's run)")
     args = p.parse_args(argv)
     resume_stage = None
     if args.resume:
@@ -266,10 +302,16 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         rec = json.loads(cfg_path.read_text())
         args.variant, args.seed, resume_stage = rec["variant"], rec["seed"], rec["stage"]["name"]
+        args.settings = args.settings or rec.get("settings", [])
+        args.tag = args.tag or rec.get("tag", "")
     if args.variant not in VARIANTS:
         print(f"error: unknown variant {args.variant!r}; choose one of {sorted(VARIANTS)}", file=sys.stderr)
         return 2
-    preset = PRESET_CONFIGS[args.preset]
+    try:
+        preset = apply_settings(PRESET_CONFIGS[args.preset], args.settings)
+    except AgentConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     overrides = {k: v for k, v in (("epochs", args.epochs), ("n_envs", args.n_envs)) if v is not None}
     _, stages = VARIANTS[args.variant]
     if args.stage:
@@ -281,13 +323,14 @@ def main(argv: list[str] | None = None) -> int:
     summary = []
     names = [s.name for s in stages]
     for i, stage in enumerate(stages):
-        run_dir = args.resume if stage.name == resume_stage else stage_dir(args.preset, args.variant, args.seed, stage.name)
+        run_dir = args.resume if stage.name == resume_stage else stage_dir(args.preset, args.variant, args.seed, stage.name, args.tag)
         skip = (args.stage and stage.name != args.stage) or (resume_stage and i < names.index(resume_stage))
         if skip:
             previous = run_dir / "checkpoint.pt"
             continue
         try:
             trainer, record = build_stage(args.variant, stage, preset, args.seed, run_dir, overrides)
+            record["settings"], record["tag"] = list(args.settings), args.tag
             write_atomic(run_dir / "config.json", json.dumps(record, indent=2, default=str).encode())
             print(f"== {args.variant} / {stage.name} (seed {args.seed}) -> {run_dir}")
             print(trainer.replay.describe())

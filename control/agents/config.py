@@ -1,4 +1,4 @@
-"""Configuration of the learner (TASK_SPEC "Agents" and "DDPG + HER"). Every number is a field.
+"""Configuration of the learner (docs/spec.md "Agents" and "DDPG + HER"). Every number is a field.
 
 The learner knows nothing about the pushing env: which slices of the observation vector are the
 gripper, the object estimate and the camera is told by an ``ObservationLayout`` (the pipeline
@@ -118,6 +118,9 @@ class DDPGConfig:
     """Probability of a uniformly random action while collecting."""
     noise_std: float = 0.01
     """Gaussian exploration noise on the policy's action (original: 0.01; baselines 0.2)."""
+    camera_noise_std: float | None = None
+    """The Gaussian noise of the camera part of the action; None: noise_std. A small value keeps the
+    eye from a random walk on every step while the hand explores with more noise."""
     norm_std_floor: float = 0.1
     norm_clip: float = 5.0
 
@@ -128,7 +131,7 @@ class DDPGConfig:
             raise AgentConfigError(f"tau must be in (0, 1], got {self.tau}")
         if self.batch_size < 1:
             raise AgentConfigError("batch_size must be >= 1")
-        if not 0 <= self.random_eps <= 1 or self.noise_std < 0:
+        if not 0 <= self.random_eps <= 1 or self.noise_std < 0 or (self.camera_noise_std or 0) < 0:
             raise AgentConfigError("random_eps must be in [0, 1] and noise_std >= 0")
 
 

@@ -137,6 +137,12 @@ class DDPGAgent:
         c0, c1 = self.layout.camera_action
         return torch.as_tensor(self.rng.uniform(-1, 1, (n, c1 - c0)), dtype=torch.float32)
 
+    def _noise_scale(self, action_dim: int) -> np.ndarray:
+        scale = np.full(action_dim, self.ddpg.noise_std)
+        if self.ddpg.camera_noise_std is not None and self.layout is not None and self.spec.actor != "plain":
+            scale[self.layout.camera_action[0] : self.layout.camera_action[1]] = self.ddpg.camera_noise_std
+        return scale
+
     @torch.no_grad()
     def act(self, obs: np.ndarray, goal: np.ndarray, image: np.ndarray | None, explore: bool) -> np.ndarray:
         """Actions for a batch of observations (deterministic when explore is False)."""
@@ -144,7 +150,7 @@ class DDPGAgent:
         grip, cam = self.actor(self._vec(obs, goal), self._image(image))
         a = self._assemble(grip, cam, self._random_camera(len(obs))).numpy().astype(np.float64)
         if explore:
-            a = np.clip(a + self.ddpg.noise_std * self.rng.normal(size=a.shape), -1, 1)
+            a = np.clip(a + self._noise_scale(a.shape[1]) * self.rng.normal(size=a.shape), -1, 1)
             rand = self.rng.uniform(size=len(a)) < self.ddpg.random_eps
             a[rand] = self.rng.uniform(-1, 1, size=(int(rand.sum()), a.shape[1]))
             # A static-camera architecture never moves its eye. Static-camera pretraining of an active

@@ -2,7 +2,7 @@
 an image encoder and heads, so that a new architecture is one entry in ``ARCHITECTURES``.
 
 Vector features are computed from (observation, goal) inside the agent, never stored baked in,
-so HER relabelling is correct by construction (DESIGN.md):
+so HER relabelling is correct by construction (docs/design.md):
   object-centric (paper Eq. oc): [h - ô, g - ô, camera xy];  absolute (Eq. fc): [h, ô, g, camera xy];
   no-estimate (cam-static-image): [h, g, camera xy];  plain: [observation, g] (any goal env).
 """
@@ -83,7 +83,7 @@ def feature_dim(kind: str, obs_dim: int, goal_dim: int, layout: ObservationLayou
 
 
 def fc(n_in: int, n_out: int) -> nn.Sequential:
-    """Fully connected + layer norm + ReLU (TASK_SPEC)."""
+    """Fully connected + layer norm + ReLU (docs/spec.md)."""
     return nn.Sequential(nn.Linear(n_in, n_out), nn.LayerNorm(n_out), nn.ReLU())
 
 

@@ -184,6 +184,8 @@ class Trainer:
         self.config_record, self.seed, self.log = config_record, seed, log
         self.rng = np.random.default_rng(seed)
         self.epoch, self.env_steps, self.wall_s = 0, 0, 0.0
+        self.eval_wall_s = 0.0
+        """Of wall_s, the part spent evaluating (train_wall_s = wall_s - eval_wall_s: what training cost)."""
         self.history: list[dict] = []
         """progress.csv's rows; saved in the checkpoint, so the CSV always matches it."""
         self.on_event = on_event or (lambda name, epoch: None)
@@ -200,7 +202,7 @@ class Trainer:
             save_atomic({"epoch": self.epoch, "replay": rs}, self.run_dir / "replay.pt")
         save_atomic({
             "version": CHECKPOINT_VERSION, "epoch": self.epoch, "env_steps": self.env_steps, "wall_s": self.wall_s,
-            "agent": self.agent.state_dict(), "rng": self.rng.bit_generator.state,
+            "eval_wall_s": self.eval_wall_s, "agent": self.agent.state_dict(), "rng": self.rng.bit_generator.state,
             "agent_rng": self.agent.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
             "config": json.loads(json.dumps(self.config_record, default=str)), "history": self.history,
         }, self.checkpoint_path)
@@ -212,6 +214,7 @@ class Trainer:
         ck = load_checkpoint(self.checkpoint_path)
         self.agent.load_state_dict(ck["agent"], optimizers=True)
         self.epoch, self.env_steps, self.wall_s = ck["epoch"], ck["env_steps"], ck["wall_s"]
+        self.eval_wall_s = ck.get("eval_wall_s", 0.0)
         self.history = list(ck.get("history", []))
         self._write_progress()  # drops a row logged after the checkpoint it belongs to was lost
         self.rng.bit_generator.state = ck["rng"]
@@ -219,10 +222,14 @@ class Trainer:
         torch.set_rng_state(ck["torch_rng"])
         rp = self.run_dir / "replay.pt"
         if rp.exists():
-            r = torch.load(rp, map_location="cpu", weights_only=True)
+            try:
+                r = torch.load(rp, map_location="cpu", weights_only=True)
+            except Exception as e:
+                self.log(f"replay.pt is unreadable ({type(e).__name__}): continuing with an empty replay")
+                r = {"epoch": None}
             if r["epoch"] == self.epoch:
                 self.replay.load_state({k: v.numpy() for k, v in r["replay"].items()})
-            else:
+            elif r["epoch"] is not None:
                 self.log(f"replay.pt is from epoch {r['epoch']}, checkpoint from {self.epoch}: starting with an empty replay")
         self.log(f"resumed {self.checkpoint_path}: epoch {self.epoch}, {self.env_steps} env steps")
         return True
@@ -296,13 +303,17 @@ class Trainer:
                     update_s += time.perf_counter() - tu
                     if progress:
                         progress(cycle + 1, loop.cycles_per_epoch, self.epoch)
+                te = time.perf_counter()
                 evaluation = self.evaluate(envs)  # seeded scenes: the training envs' next scenes do not depend on it
+                eval_s = time.perf_counter() - te
                 self.epoch += 1
                 self.wall_s += time.perf_counter() - t0
+                self.eval_wall_s += eval_s
                 row = {"epoch": self.epoch, "env_steps": self.env_steps, "wall_s": round(self.wall_s, 1),
                        **{f"eval_{k}": round(v, 4) for k, v in evaluation.items()},
                        "train_success_rate": round(float(np.mean(train_stats.success)), 4),
-                       "updates": self.agent.updates, "collect_s": round(collect_s, 1), "update_s": round(update_s, 1)}
+                       "updates": self.agent.updates, "collect_s": round(collect_s, 1), "update_s": round(update_s, 1),
+                       "eval_s": round(eval_s, 1), "train_wall_s": round(self.wall_s - self.eval_wall_s, 1)}
                 for k in ("critic_loss", "actor_loss", "q_mean"):  # same columns every epoch
                     row[k] = round(float(np.mean([l[k] for l in losses])), 5) if losses else float("nan")
                 self.history.append(row)
@@ -342,7 +353,12 @@ def load_checkpoint(path: Path) -> dict:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no RL checkpoint at {path}; run `make rl` for that stage first")
-    ck = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated, garbage or not a torch file: unpickling raises many kinds
+        raise AgentConfigError(
+            f"{path} is not a readable RL checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120] if str(e) else ''}); "
+            f"give another file, or delete it to train that stage from its start") from None
     if not isinstance(ck, dict) or ck.get("version") != CHECKPOINT_VERSION or "agent" not in ck:
         raise AgentConfigError(f"{path} is not an RL checkpoint of this version")
     return ck

@@ -3,7 +3,7 @@
 Data flow of one step: action -> PushWorld.step (hand and eye) -> render the 64x64 eye
 image -> the injected detector sees it -> the box centre is lifted to the table plane ->
 the estimate ô of the cube xy enters the observation. ``achieved_goal`` is the TRUE cube
-xy; object-centric features (h - ô, g - ô) are the agent's business (DESIGN.md).
+xy; object-centric features (h - ô, g - ô) are the agent's business (docs/design.md).
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ class PushEnvConfig:
     (training only)."""
     lift_plane_height_m: float = 0.03
     """Box centres are lifted to the plane this high above the table top. Ours: the cube's
-    mid-height. TASK_SPEC's 4 cm (1 cm above the centre, the original) biases every estimate
+    mid-height. docs/spec.md's 4 cm (1 cm above the centre, the original) biases every estimate
     towards the camera here: median error 25 mm vs 4.7 mm at 3 cm for fully visible cubes
     (pipelines/scene_demo.py reports it)."""
 
@@ -238,7 +238,7 @@ class OccludedPushEnv(gym.Env):
                 self._estimate = np.clip(point[:2], self._table_low, self._table_high)
                 detected = True
         gripper = world.gripper_xy
-        if self._estimate is None:  # nothing detected yet this episode: the gripper xy (TASK_SPEC)
+        if self._estimate is None:  # nothing detected yet this episode: the gripper xy (docs/spec.md)
             self._estimate = gripper.copy()
         cube = world.cube_xy
         goal = np.asarray(world.scene.goal_xy)

@@ -1,4 +1,4 @@
-"""Configuration of the pushing world. Every number of TASK_SPEC.md "World", "Camera" and
+"""Configuration of the pushing world. Every number of docs/spec.md "World", "Camera" and
 "Distractors" is a field here, with its unit in the name or docstring.
 
 Coordinates are MuJoCo world coordinates of the Fetch scene (metres). The robot stands at
@@ -30,7 +30,7 @@ class DistractorShape:
     size: tuple[float, ...]
 
 
-#: TASK_SPEC "Distractors": a box 4 x 8 x 20 cm, a cylinder of diameter 8 cm and height 20 cm,
+#: docs/spec.md "Distractors": a box 4 x 8 x 20 cm, a cylinder of diameter 8 cm and height 20 cm,
 #: an ellipsoid with semi-axes 3 / 5 / 10 cm.
 DEFAULT_DISTRACTORS = (
     DistractorShape("box", "box", (0.02, 0.04, 0.10)),
@@ -47,7 +47,7 @@ class WorldConfig:
     table_half_size_m: tuple[float, float, float] = (0.25, 0.35, 0.20)
     """Half extents of the table box (m)."""
 
-    # --- sampling region (TASK_SPEC "World") ---
+    # --- sampling region (docs/spec.md "World") ---
     region_center_xy_m: tuple[float, float] = (1.30, 0.75)
     """Centre of the sampling rectangle on the table (m)."""
     region_size_m: tuple[float, float] = (0.30, 0.40)
@@ -87,7 +87,7 @@ class WorldConfig:
     settle_steps: int = 400
     """Physics steps at reset to bring the arm from its home pose to the sampled start."""
 
-    # --- camera (TASK_SPEC "Camera") ---
+    # --- camera (docs/spec.md "Camera") ---
     camera_start_offset_m: tuple[float, float] = (-0.35, -0.30)
     """Start camera xy relative to the sampling-region centre."""
     camera_height_m: float = 0.23
@@ -106,7 +106,7 @@ class WorldConfig:
     camera_max_approach_m: float = 0.10
     """...and never comes more than this much closer to the region centre than its start."""
 
-    # --- distractors (TASK_SPEC "Distractors") ---
+    # --- distractors (docs/spec.md "Distractors") ---
     distractors: tuple[DistractorShape, ...] = DEFAULT_DISTRACTORS
     distractor_probability: float = 0.5
     """Each slot is present independently with this probability (in distractor scenes)."""

@@ -1,4 +1,4 @@
-"""Per-episode scene sampling (TASK_SPEC "World" and "Distractors"), with the generator
+"""Per-episode scene sampling (docs/spec.md "World" and "Distractors"), with the generator
 passed in: the same generator state gives the same scene."""
 
 from __future__ import annotations

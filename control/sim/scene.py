@@ -157,7 +157,7 @@ def build_spec(cfg: WorldConfig) -> mujoco.MjSpec:
         solimp=[0.9, 0.95, 0.001, 0.5, 2.0],
     )
 
-    # --- visual settings tuned for software GL (TASK_SPEC; DESIGN machine facts) ---
+    # --- visual settings tuned for software GL (docs/spec.md; docs/design.md, machine facts) ---
     spec.visual.quality.offsamples = 0
     spec.visual.quality.shadowsize = 0
     spec.visual.global_.offwidth = max(640, cfg.image_size_px)

@@ -22,7 +22,7 @@ _CUBE_PARKING_XY = (3.0, 3.0)
 
 @dataclass(frozen=True)
 class CubeView:
-    """What the eye sees of the cube at the policy resolution (TASK_SPEC "Perception").
+    """What the eye sees of the cube at the policy resolution (docs/spec.md "Perception").
 
     ``amodal_*``: the cube alone (its silhouette inside the image); ``modal_*``: the cube as
     seen through everything else. v = modal / amodal pixels (0 when out of view)."""
@@ -35,7 +35,7 @@ class CubeView:
 
 
 class PushWorld:
-    """MuJoCo world of TASK_SPEC: Fetch arm, table, cube, goal, three distractor slots, eye.
+    """MuJoCo world of docs/spec.md: Fetch arm, table, cube, goal, three distractor slots, eye.
 
     The model is compiled once; ``reset(scene)`` writes the episode's layout into MjData."""
 
@@ -94,7 +94,7 @@ class PushWorld:
             zip(scene.distractor_present, self.ids.distractor_mocap, self.ids.distractor_geom)
         ):
             if present:
-                # Centred at the cube's mid-height so the table cuts them (TASK_SPEC).
+                # Centred at the cube's mid-height so the table cuts them (docs/spec.md).
                 d.mocap_pos[mocap] = (scene.distractor_xy[i, 0], scene.distractor_xy[i, 1], self.cfg.cube_z)
                 m.geom_rgba[geom, :3] = scene.distractor_rgb[i]
             else:

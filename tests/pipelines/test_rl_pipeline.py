@@ -40,3 +40,56 @@ def test_smoke_chain_runs_and_a_checkpoint_of_another_architecture_is_refused(tm
     assert rows[0].startswith("epoch,env_steps,wall_s,eval_success_rate") and len(rows) == 2
     cfg = json.loads((tmp_path / "smoke/rl/cam-static/seed0/distractors/config.json").read_text())
     assert cfg["variant"] == "cam-static" and "git_sha" in cfg
+
+
+def test_settings_override_the_preset_and_bad_ones_are_refused_with_the_choices():
+    p = stage.apply_settings(stage.PRESET_CONFIGS["cpu"], ["agent.critic=privileged", "ddpg.batch_size=256",
+                                                            "loop.eval_episodes=100", "agent.cnn_channels=[8, 16, 32]",
+                                                            "finetune_epochs=3"])
+    assert (p.agent.critic, p.ddpg.batch_size, p.loop.eval_episodes, p.agent.cnn_channels, p.finetune_epochs) == \
+        ("privileged", 256, 100, (8, 16, 32), 3)
+    for bad, words in (("agent.critic=magic", "critic must be"), ("agent.wings=2", "no field 'wings'"),
+                       ("robot.hidden=2", "unknown section 'robot'"), ("agent.hidden", "SECTION.FIELD=VALUE")):
+        with pytest.raises(stage.AgentConfigError, match=words):
+            stage.apply_settings(stage.PRESET_CONFIGS["cpu"], [bad])
+
+
+@pytest.mark.parametrize("content", [b"", b"not a checkpoint at all", None])
+def test_a_garbage_or_truncated_checkpoint_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys, content):
+    """--init with a garbage file, and a truncated checkpoint.pt found by a resuming run."""
+    monkeypatch.setattr(stage, "artifacts_dir", lambda preset: tmp_path / preset)
+    if content is None:  # a real checkpoint cut in half
+        assert stage.main(["--variant", "state", "--preset", "smoke"]) == 0
+        ck = tmp_path / "smoke/rl/state/seed0/state/checkpoint.pt"
+        ck.write_bytes(ck.read_bytes()[: ck.stat().st_size // 2])
+        capsys.readouterr()
+        rc = stage.main(["--variant", "state", "--preset", "smoke"])  # resumes from it
+    else:
+        ck = tmp_path / "garbage.pt"
+        ck.write_bytes(content)
+        rc = stage.main(["--variant", "state", "--preset", "smoke", "--init", str(ck)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and str(ck) in err[0] and "not a readable RL checkpoint" in err[0]
+    assert "Traceback" not in err[0]
+
+
+def test_a_privileged_critic_run_exports_a_policy_that_acts_in_a_plain_env(tmp_path, monkeypatch):
+    """The privileged critic trains on simulator truth; acting needs none of it (evaluation envs
+    without the privileged observation load the policy)."""
+    import gymnasium as gym
+    import numpy as np
+
+    monkeypatch.setattr(stage, "artifacts_dir", lambda preset: tmp_path / preset)
+    assert stage.main(["--variant", "cam-active-abstr", "--preset", "smoke", "--stage", "static-nodistr",
+                       "--set", "agent.critic=privileged", "--tag", "priv"]) == 0
+    run = tmp_path / "smoke/rl/cam-active-abstr+priv/seed0/static-nodistr"
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["agent"]["critic"] == "privileged" and cfg["settings"] == ["agent.critic=privileged"]
+    assert cfg["tag"] == "priv"
+    env = gym.make("control.envs:OccludedPushDistractors-v0")
+    assert "privileged" not in env.observation_space.spaces
+    agent, record = stage.load_policy(run / "checkpoint.pt", env)
+    assert agent.critic.encoder is None and record["variant"] == "cam-active-abstr"
+    obs, _ = env.reset(seed=0)
+    a = agent.act(obs["observation"][None], obs["desired_goal"][None], obs["image"][None], explore=False)
+    assert a.shape == (1, 4) and np.all(np.abs(a) <= 1)

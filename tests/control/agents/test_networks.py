@@ -156,3 +156,13 @@ def test_cnn_matches_the_paper_shape():
     x = torch.zeros(2, 64, 64, 3, dtype=torch.uint8)
     assert enc.conv(x.permute(0, 3, 1, 2).float()).shape == (2, 64, 4, 4)  # 'same': 64 -> 32 -> 16 -> 4
     assert enc(x).shape == (2, 64)
+
+
+def test_camera_noise_is_its_own_setting():
+    obs, goal, img = _inputs(2000)
+    from dataclasses import replace
+
+    agent = _agent("cam-active-abstr")
+    agent.ddpg = replace(agent.ddpg, noise_std=0.2, camera_noise_std=0.01, random_eps=0.0)
+    a = agent.act(obs, goal, img, explore=True)
+    assert 0.15 < a[:, :2].std() < 0.25 and a[:, 2:].std() < 0.02
