@@ -62,7 +62,7 @@ def main() -> None:
 
     if args.skip_training:
         return
-    from pipelines.rl import PRESET_CONFIGS, VARIANTS, build_stage
+    from control.experiments import PRESET_CONFIGS, VARIANTS, build_stage
     from dataclasses import replace
 
     preset = PRESET_CONFIGS["cpu"]

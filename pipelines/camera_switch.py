@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     import torch
 
-    from pipelines.rl import load_policy
+    from control.experiments import load_policy
 
     torch.set_num_threads(2)
     for ck in args.checkpoints:

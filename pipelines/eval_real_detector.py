@@ -198,7 +198,7 @@ def detectors_for(preset: str, detector_path: Path, threshold: float | None) -> 
 def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir: Path, log=print) -> dict:
     from tqdm import tqdm
 
-    from pipelines.rl import load_policy
+    from control.experiments import load_policy
 
     out_dir.mkdir(parents=True, exist_ok=True)
     results = {}
@@ -276,7 +276,7 @@ def last_stage_checkpoint(preset: str, variant: str, seed: int) -> Path:
 def run(preset: str, variants: list[str], seeds: list[int], cfg: EvalConfig, detector_path: Path | None = None,
         out_root: Path | None = None, log=print) -> dict:
     """Evaluate every (variant, seed) with a finished last stage; aggregate all evaluations found."""
-    from pipelines.rl import VARIANTS
+    from control.experiments import VARIANTS
     from control.agents.train import load_checkpoint
 
     out_root = out_root or artifacts_dir(preset) / "eval"

@@ -2,6 +2,7 @@ import json
 
 import pytest
 
+from control import experiments
 from pipelines import rl as stage
 
 
@@ -11,8 +12,8 @@ def test_unknown_variant_is_refused_with_the_choices(capsys):
 
 
 def test_every_variant_builds_its_first_stage(tmp_path):
-    for variant, (arch, stages) in stage.VARIANTS.items():
-        trainer, record = stage.build_stage(variant, stages[0], stage.PRESET_CONFIGS["smoke"], 0, tmp_path / variant, {})
+    for variant, (arch, stages) in experiments.VARIANTS.items():
+        trainer, record = experiments.build_stage(variant, stages[0], experiments.PRESET_CONFIGS["smoke"], 0, tmp_path / variant, {})
         assert record["agent"]["architecture"] == arch
         if variant == "cam-active-abstr":
             assert [s.name for s in stages] == ["static-nodistr", "active-nodistr", "distractors"]
@@ -22,7 +23,7 @@ def test_every_variant_builds_its_first_stage(tmp_path):
 
 
 def test_paper_preset_is_the_original_schedule():
-    p = stage.PRESET_CONFIGS["paper"]
+    p = experiments.PRESET_CONFIGS["paper"]
     assert (p.loop.cycles_per_epoch, p.loop.episodes_per_cycle * 20, p.loop.updates_per_cycle) == (20, 800, 40)
     assert (p.her.strategy, p.her.k, p.ddpg.batch_size, p.ddpg.random_eps, p.ddpg.noise_std) == ("final", 1, 128, 0.2, 0.01)
 
@@ -43,15 +44,15 @@ def test_smoke_chain_runs_and_a_checkpoint_of_another_architecture_is_refused(tm
 
 
 def test_settings_override_the_preset_and_bad_ones_are_refused_with_the_choices():
-    p = stage.apply_settings(stage.PRESET_CONFIGS["cpu"], ["agent.critic=privileged", "ddpg.batch_size=256",
+    p = experiments.apply_settings(experiments.PRESET_CONFIGS["cpu"], ["agent.critic=privileged", "ddpg.batch_size=256",
                                                             "loop.eval_episodes=100", "agent.cnn_channels=[8, 16, 32]",
                                                             "finetune_epochs=3"])
     assert (p.agent.critic, p.ddpg.batch_size, p.loop.eval_episodes, p.agent.cnn_channels, p.finetune_epochs) == \
         ("privileged", 256, 100, (8, 16, 32), 3)
     for bad, words in (("agent.critic=magic", "critic must be"), ("agent.wings=2", "no field 'wings'"),
                        ("robot.hidden=2", "unknown section 'robot'"), ("agent.hidden", "SECTION.FIELD=VALUE")):
-        with pytest.raises(stage.AgentConfigError, match=words):
-            stage.apply_settings(stage.PRESET_CONFIGS["cpu"], [bad])
+        with pytest.raises(experiments.AgentConfigError, match=words):
+            experiments.apply_settings(experiments.PRESET_CONFIGS["cpu"], [bad])
 
 
 @pytest.mark.parametrize("content", [b"", b"not a checkpoint at all", None])
@@ -88,7 +89,7 @@ def test_a_privileged_critic_run_exports_a_policy_that_acts_in_a_plain_env(tmp_p
     assert cfg["tag"] == "priv"
     env = gym.make("control.envs:OccludedPushDistractors-v0")
     assert "privileged" not in env.observation_space.spaces
-    agent, record = stage.load_policy(run / "checkpoint.pt", env)
+    agent, record = experiments.load_policy(run / "checkpoint.pt", env)
     assert agent.critic.encoder is None and record["variant"] == "cam-active-abstr"
     obs, _ = env.reset(seed=0)
     a = agent.act(obs["observation"][None], obs["desired_goal"][None], obs["image"][None], explore=False)

@@ -1,0 +1,249 @@
+"""What an experiment of the paper is, as a library: a variant (architecture + curriculum of
+stages), the presets of the learner (smoke / cpu / paper), overrides of their numbers, building one
+stage's trainer (env, agent, HER replay) and loading a trained policy for acting.
+
+``pipelines/rl.py`` wires these to the command line and the run folders; ``pipelines/paper.py``,
+``pipelines/eval_real_detector.py`` and ``pipelines/camera_switch.py`` use them too.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+import gymnasium as gym
+
+from control.agents import (
+    AgentConfig, AgentConfigError, DDPGAgent, DDPGConfig, EpisodeReplay, HERConfig, LoopConfig, ObservationLayout,
+    PrivilegedLayout, Trainer,
+)
+from control.agents.config import LEGACY_AGENT_CONFIG
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    env_id: str
+    env_kwargs: dict = field(default_factory=dict)
+    camera_override: str | None = None
+    finetune: bool = False
+    """A stage that starts from the previous stage's weights; it trains RLPreset.finetune_epochs."""
+
+
+def _chain(active: bool, distractor_kwargs: dict | None = None) -> tuple[Stage, ...]:
+    """Paper curriculum: without distractors first (active cameras: static-camera pretraining
+    first), then with distractors from those weights."""
+    d = distractor_kwargs or {}
+    stages = [Stage("static-nodistr", "control.envs:OccludedPush-v0", camera_override="zero" if active else None)]
+    if active:
+        stages.append(Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True))
+    stages.append(Stage("distractors", "control.envs:OccludedPushDistractors-v0", d, finetune=True))
+    return tuple(stages)
+
+
+#: variant -> (architecture, curriculum). docs/spec.md "Variants to run".
+VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
+    "cam-static": ("cam-static", _chain(False)),
+    "cam-static-absolute": ("cam-static-absolute", _chain(False)),
+    "cam-static-image": ("cam-static-image", _chain(False)),
+    "cam-active-abstr": ("cam-active-abstr", _chain(True)),
+    "cam-active-full": ("cam-active-full", _chain(True)),
+    "cam-random": ("cam-random", _chain(False)),
+    "cam-active-abstr-vis": ("cam-active-abstr", _chain(True, {"visibility_reward": 0.25})),
+    # ours: pretraining with a randomly moving eye instead of a still one (see README, camera switch)
+    "cam-active-abstr-randpre": ("cam-active-abstr", (
+        Stage("random-nodistr", "control.envs:OccludedPush-v0", camera_override="random"),
+        Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True),
+        Stage("distractors", "control.envs:OccludedPushDistractors-v0", finetune=True))),
+    # Fig. 2a: the active camera without distractors from scratch (no static-camera pretraining)
+    "cam-active-abstr-nopretrain": ("cam-active-abstr", (
+        Stage("active-nodistr", "control.envs:OccludedPush-v0"),
+        Stage("distractors", "control.envs:OccludedPushDistractors-v0", finetune=True))),
+    "cam-active-abstr-scratch": ("cam-active-abstr", (Stage("distractors", "control.envs:OccludedPushDistractors-v0"),)),
+    # the learner's proof: true cube xy observed, no image (beyond the paper)
+    "state": ("state", (Stage("state", "control.envs:OccludedPushState-v0"),)),
+}
+
+
+@dataclass(frozen=True)
+class RLPreset:
+    agent: AgentConfig
+    ddpg: DDPGConfig
+    her: HERConfig
+    loop: LoopConfig
+    state_agent: AgentConfig
+    state_ddpg: DDPGConfig
+    state_loop: LoopConfig
+    finetune_epochs: int
+    """Epochs of each curriculum stage after the first (the first trains loop.epochs)."""
+
+
+ORIGINAL_DDPG = DDPGConfig()  # lr 1e-3, batch 128, gamma 0.98, tau 0.05, action L2 1, eps 0.2, noise 0.01
+TUNED_DDPG = DDPGConfig(random_eps=0.3, noise_std=0.2)
+STATE_AGENT = AgentConfig(architecture="state", hidden=256, n_layers=3)
+
+PRESET_CONFIGS = {
+    "smoke": RLPreset(
+        agent=AgentConfig(), ddpg=replace(TUNED_DDPG, batch_size=32), her=HERConfig(capacity_transitions=2000),
+        loop=LoopConfig(epochs=1, cycles_per_epoch=2, episodes_per_cycle=2, updates_per_cycle=4, n_envs=2,
+                        vectorization="sync", eval_episodes=2),
+        state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=32),
+        state_loop=LoopConfig(epochs=1, cycles_per_epoch=2, episodes_per_cycle=2, updates_per_cycle=4, n_envs=2,
+                              vectorization="sync", eval_episodes=2),
+        finetune_epochs=1,
+    ),
+    # The best this 2-core machine does (see README for what it reaches).
+    "cpu": RLPreset(
+        agent=AgentConfig(), ddpg=TUNED_DDPG, her=HERConfig(strategy="future", k=4, capacity_transitions=100_000),
+        loop=LoopConfig(epochs=15, cycles_per_epoch=10, episodes_per_cycle=20, updates_per_cycle=40, n_envs=2,
+                        eval_episodes=20),
+        state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=256),
+        state_loop=LoopConfig(epochs=40, cycles_per_epoch=10, episodes_per_cycle=10, updates_per_cycle=40, n_envs=2,
+                              eval_episodes=20),
+        # 15 epochs (~23 min) of static-camera pretraining, 5 (~8 min) for each later stage: a variant's
+        # whole curriculum (2 or 3 stages) in 30-40 min, so two variants x two seeds fit a working session.
+        finetune_epochs=5,
+    ),
+    # The original: epoch = 20 cycles x (800 env steps + 40 gradient steps), HER 'final' k = 1.
+    "paper": RLPreset(
+        agent=AgentConfig(), ddpg=ORIGINAL_DDPG, her=HERConfig(strategy="final", k=1, capacity_transitions=1_000_000),
+        loop=LoopConfig(epochs=100, cycles_per_epoch=20, episodes_per_cycle=40, updates_per_cycle=40, n_envs=2,
+                        eval_episodes=100),
+        state_agent=STATE_AGENT, state_ddpg=ORIGINAL_DDPG,
+        state_loop=LoopConfig(epochs=50, cycles_per_epoch=20, episodes_per_cycle=40, updates_per_cycle=40, n_envs=2,
+                              eval_episodes=100),
+        finetune_epochs=100,
+    ),
+}
+
+
+def apply_settings(preset: RLPreset, settings: list[str]) -> RLPreset:
+    """``SECTION.FIELD=VALUE`` overrides of a preset (``--set``): sections agent, ddpg, her, loop,
+    state_agent, state_ddpg, state_loop, or finetune_epochs alone. VALUE is JSON (numbers, true,
+    null, [a, b]) or a bare string."""
+    sections = {f.name for f in fields(RLPreset)}
+    for item in settings:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise AgentConfigError(f"--set {item!r}: expected SECTION.FIELD=VALUE, e.g. agent.critic=privileged")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        value = tuple(value) if isinstance(value, list) else value
+        section, _, name = key.partition(".")
+        if section not in sections:
+            raise AgentConfigError(f"--set {item!r}: unknown section {section!r}; choose one of {sorted(sections)}")
+        if not name:
+            preset = replace(preset, **{section: value})
+            continue
+        cfg = getattr(preset, section)
+        names = {f.name for f in fields(cfg)}
+        if name not in names:
+            raise AgentConfigError(f"--set {item!r}: {section} has no field {name!r}; fields: {sorted(names)}")
+        try:
+            preset = replace(preset, **{section: replace(cfg, **{name: value})})
+        except (TypeError, ValueError) as e:
+            raise AgentConfigError(f"--set {item!r}: {e}") from None
+    return preset
+
+
+def layout_of(env) -> ObservationLayout:
+    from control.envs import OBSERVATION_FIELDS
+
+    f = list(OBSERVATION_FIELDS)
+    return ObservationLayout(gripper=(f.index("gripper_x"), f.index("gripper_y") + 1),
+                             estimate=(f.index("cube_est_x"), f.index("cube_est_y") + 1),
+                             camera=(f.index("camera_x"), f.index("camera_y") + 1))
+
+
+def privileged_layout_of(env) -> PrivilegedLayout:
+    """Where the privileged critic finds each part of the env's ``privileged`` observation."""
+    f = list(env.unwrapped.privileged_fields)
+    slots = [i for i, name in enumerate(f) if name.startswith("distractor")]
+    rest = f.index("visible_fraction")
+    return PrivilegedLayout(gripper=(f.index("gripper_x"), f.index("gripper_y") + 1),
+                            cube=(f.index("cube_x"), f.index("cube_y") + 1),
+                            estimate=(f.index("cube_est_x"), f.index("cube_est_y") + 1),
+                            camera=(f.index("camera_x"), f.index("camera_y") + 1),
+                            distractors=(slots[0], slots[-1] + 1) if slots else (rest, rest),
+                            rest=(rest, len(f)))
+
+
+def _tuples(d: dict) -> dict:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+
+def agent_config_of(record: dict) -> AgentConfig:
+    """The AgentConfig of a checkpoint's record; fields it predates take the values they had then."""
+    return AgentConfig(**{**LEGACY_AGENT_CONFIG, **_tuples(record)})
+
+
+def make_agent(agent_cfg: AgentConfig, ddpg_cfg: DDPGConfig, env, seed: int = 0) -> DDPGAgent:
+    """A DDPGAgent shaped for ``env`` (a privileged critic reads the env's ``privileged`` vector)."""
+    env = env.unwrapped
+    space = env.observation_space
+    image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
+    priv = agent_cfg.critic == "privileged"
+    if priv and "privileged" not in space.spaces:
+        raise AgentConfigError("critic='privileged' needs an env made with privileged_state=True")
+    return DDPGAgent(agent_cfg, ddpg_cfg, space["observation"].shape[0], space["desired_goal"].shape[0],
+                     env.action_space.shape[0], layout_of(env), image_shape, seed=seed,
+                     privileged_layout=privileged_layout_of(env) if priv else None,
+                     privileged_dim=space["privileged"].shape[0] if priv else 0)
+
+
+def load_policy(checkpoint: Path, env) -> tuple[DDPGAgent, dict]:
+    """The trained agent of a `make rl` checkpoint, for acting in ``env`` (its config record too).
+    A checkpoint whose observation or image size differs from the env's is refused."""
+    from control.agents.train import load_checkpoint
+
+    ck = load_checkpoint(checkpoint)
+    state = ck["agent"]
+    agent_cfg, ddpg_cfg = agent_config_of(state["agent_config"]), DDPGConfig(**_tuples(state["ddpg_config"]))
+    if agent_cfg.critic == "privileged" and "privileged" not in env.unwrapped.observation_space.spaces:
+        # acting needs the actor only; the critic's shape comes from the training env's fields
+        env = gym.make(env.unwrapped.spec.id if env.unwrapped.spec else "control.envs:OccludedPush-v0",
+                       config=env.unwrapped.config, privileged_state=True)
+    agent = make_agent(agent_cfg, ddpg_cfg, env)
+    try:
+        agent.load_state_dict(state, optimizers=False)
+    except AgentConfigError as e:
+        raise AgentConfigError(f"{checkpoint} does not fit this env: {e}") from None
+    return agent, {**ck["config"], "epoch": ck["epoch"], "env_steps": ck["env_steps"], "wall_s": ck["wall_s"]}
+
+
+def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir: Path, overrides: dict,
+                record_extra: dict | None = None) -> tuple[Trainer, dict]:
+    """The trainer of one curriculum stage and the record that its config.json and checkpoints carry
+    (``record_extra``: what the caller adds, e.g. git sha and versions). ``overrides``: LoopConfig fields."""
+    arch, _ = VARIANTS[variant]
+    is_state = arch == "state"
+    agent_cfg = replace(preset.state_agent if is_state else preset.agent, architecture=arch,
+                        camera_override=stage.camera_override)
+    ddpg_cfg = preset.state_ddpg if is_state else preset.ddpg
+    loop_cfg = preset.state_loop if is_state else preset.loop
+    if stage.finetune:
+        loop_cfg = replace(loop_cfg, epochs=preset.finetune_epochs)
+    loop_cfg = replace(loop_cfg, **overrides)
+    vis = stage.env_kwargs.get("visibility_reward", 0.0)
+    ddpg_cfg = replace(ddpg_cfg, target_clip=(-1.0 / (1 - ddpg_cfg.gamma), vis / (1 - ddpg_cfg.gamma)))
+    her_cfg = replace(preset.her, info_keys=("detected",) if vis else ())
+    env_kwargs = dict(stage.env_kwargs)
+    if agent_cfg.critic == "privileged":
+        env_kwargs["privileged_state"] = True
+    make_env = functools.partial(gym.make, stage.env_id, **env_kwargs)
+    reward_env = make_env().unwrapped
+    space = reward_env.observation_space
+    image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
+    agent = make_agent(agent_cfg, ddpg_cfg, reward_env, seed=seed)
+    replay = EpisodeReplay(her_cfg, reward_env.config.max_episode_steps, space["observation"].shape[0],
+                           space["desired_goal"].shape[0], reward_env.action_space.shape[0], image_shape,
+                           ddpg_cfg.batch_size, privileged_dim=agent.dims.get("privileged", 0))
+    record = {"variant": variant, "stage": asdict(stage), "agent": asdict(agent_cfg), "ddpg": asdict(ddpg_cfg),
+              "her": asdict(her_cfg), "loop": asdict(loop_cfg), "seed": seed, **(record_extra or {})}
+    trainer = Trainer(make_env, (reward_env.compute_reward, reward_env.compute_terminated), agent, replay, loop_cfg,
+                      run_dir, record, seed=seed)
+    return trainer, record
