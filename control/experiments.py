@@ -82,11 +82,15 @@ class RLPreset:
 
 ORIGINAL_DDPG = DDPGConfig()  # lr 1e-3, batch 128, gamma 0.98, tau 0.05, action L2 1, eps 0.2, noise 0.01
 TUNED_DDPG = DDPGConfig(random_eps=0.3, noise_std=0.2)
+#: The image agents' learner at the cpu preset: a privileged critic (no CNN in it), 256 wide, batch 256,
+#: the hand exploring with N(0, 0.2), the eye with the original's N(0, 0.01) (README, "the learner").
+CPU_AGENT = AgentConfig(critic="privileged", hidden=256)
+CPU_DDPG = replace(TUNED_DDPG, batch_size=256, camera_noise_std=0.01)
 STATE_AGENT = AgentConfig(architecture="state", hidden=256, n_layers=3)
 
 PRESET_CONFIGS = {
-    "smoke": RLPreset(
-        agent=AgentConfig(), ddpg=replace(TUNED_DDPG, batch_size=32), her=HERConfig(capacity_transitions=2000),
+    "smoke": RLPreset(  # the cpu preset's learner at toy sizes
+        agent=replace(CPU_AGENT, hidden=32), ddpg=replace(CPU_DDPG, batch_size=32), her=HERConfig(capacity_transitions=2000),
         loop=LoopConfig(epochs=1, cycles_per_epoch=2, episodes_per_cycle=2, updates_per_cycle=4, n_envs=2,
                         vectorization="sync", eval_episodes=2),
         state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=32),
@@ -96,14 +100,14 @@ PRESET_CONFIGS = {
     ),
     # The best this 2-core machine does (see README for what it reaches).
     "cpu": RLPreset(
-        agent=AgentConfig(), ddpg=TUNED_DDPG, her=HERConfig(strategy="future", k=4, capacity_transitions=100_000),
-        loop=LoopConfig(epochs=15, cycles_per_epoch=10, episodes_per_cycle=20, updates_per_cycle=40, n_envs=2,
-                        eval_episodes=20),
+        agent=CPU_AGENT, ddpg=CPU_DDPG, her=HERConfig(strategy="future", k=4, capacity_transitions=100_000),
+        loop=LoopConfig(epochs=12, cycles_per_epoch=10, episodes_per_cycle=20, updates_per_cycle=40, n_envs=2,
+                        eval_episodes=100),
         state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=256),
         state_loop=LoopConfig(epochs=40, cycles_per_epoch=10, episodes_per_cycle=10, updates_per_cycle=40, n_envs=2,
                               eval_episodes=20),
-        # 15 epochs (~23 min) of static-camera pretraining, 5 (~8 min) for each later stage: a variant's
-        # whole curriculum (2 or 3 stages) in 30-40 min, so two variants x two seeds fit a working session.
+        # 12 epochs (~48k env steps, ~18 min of training + 100 evaluation episodes per epoch) for the first
+        # stage, 5 for each later one.
         finetune_epochs=5,
     ),
     # The original: epoch = 20 cycles x (800 env steps + 40 gradient steps), HER 'final' k = 1.

@@ -10,7 +10,9 @@ then verifies that each stage's products exist and are well-formed (CI runs it o
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import io
 import json
 import sys
 import time
@@ -24,16 +26,24 @@ class ProductError(RuntimeError):
 
 
 def check_products(preset: str, variant: str, seed: int) -> list[str]:
-    """What each stage must have left, loaded the way the next stage loads it. Returns the checked paths."""
+    """What each stage must have left, loaded the way the next stage loads it: the dataset with
+    pycocotools, the detector through the evaluation's own loader (checkpoint, the score threshold of
+    metrics.json, calibration.json) and one forward pass on a dataset image, each RL stage's
+    checkpoint through load_policy into its env and one action, the evaluation, table and figure.
+    A failure raises ProductError naming the product (DatasetError for the dataset). Returns the
+    checked paths."""
+    import gymnasium as gym
+    import numpy as np
     from PIL import Image
     from pycocotools.coco import COCO
 
     from control.agents.train import load_checkpoint as load_rl_checkpoint
     from data.generate import open_dataset
-    from perception.detector import SimulatedDetectorParams
-    from perception.frcnn import FasterRCNNDetector
+    from perception.detector import Detection, Frame, SimulatedDetectorParams
     from pipelines.detector import PRESET_CONFIGS as DETECTOR_PRESETS
-    from pipelines.rl import VARIANTS, stage_dir
+    from pipelines.eval_real_detector import detectors_for
+    from control.experiments import VARIANTS, load_policy
+    from pipelines.rl import stage_dir
 
     root = artifacts_dir(preset)
     checked = []
@@ -44,43 +54,105 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
         checked.append(str(path))
         return path
 
+    @contextlib.contextmanager
+    def loading(path: Path, how: str):
+        """Any failure to load ``path`` the way the next stage does names the product."""
+        try:
+            yield
+        except ProductError:
+            raise
+        except Exception as e:
+            raise ProductError(f"{path}: {how} failed: {type(e).__name__}: {e}") from e
+
     ds = artifacts_dir(DETECTOR_PRESETS[preset].dataset_preset) / "dataset"
     manifest = open_dataset(ds)
     for split in ("train", "val"):
-        coco = COCO(str(need(ds / "annotations" / f"instances_{split}.json")))
+        ann_path = need(ds / "annotations" / f"instances_{split}.json")
+        with loading(ann_path, "loading with pycocotools"), contextlib.redirect_stdout(io.StringIO()):
+            coco = COCO(str(ann_path))
         n = manifest["splits"][split]["images"]
         if len(coco.imgs) != n or n == 0:
-            raise ProductError(f"{split}.json lists {len(coco.imgs)} images, the manifest {n}")
+            raise ProductError(f"{ann_path} lists {len(coco.imgs)} images, the manifest {n}")
         first = coco.imgs[min(coco.imgs)]
-        if Image.open(need(ds / "images" / first["file_name"])).size != (first["width"], first["height"]):
-            raise ProductError(f"{first['file_name']}: size differs from its COCO record")
+        image_path = need(ds / "images" / first["file_name"])
+        with loading(image_path, "reading"):
+            size = Image.open(image_path).size
+        if size != (first["width"], first["height"]):
+            raise ProductError(f"{image_path}: size {size} differs from its COCO record")
     det = root / "detector"
-    FasterRCNNDetector.from_checkpoint(need(det / "last.pt"))
-    metrics = json.loads(need(det / "metrics.json").read_text())
-    if not 0 <= metrics["coco"]["overall"]["AP"] <= 1:
-        raise ProductError(f"detector AP out of range: {metrics['coco']['overall']}")
-    SimulatedDetectorParams.from_json(need(det / "calibration.json"))
+    metrics_path = need(det / "metrics.json")
+    with loading(metrics_path, "reading"):
+        metrics = json.loads(metrics_path.read_text())
+        ap = metrics["coco"]["overall"]["AP"]
+    if not 0 <= ap <= 1:
+        raise ProductError(f"{metrics_path}: detector AP out of range: {metrics['coco']['overall']}")
+    # the score threshold as `make eval-real-detector` reads it
+    with loading(metrics_path, "reading score_threshold"):
+        threshold = float(metrics["score_threshold"])
+    if not 0 <= threshold <= 1:
+        raise ProductError(f"{metrics_path}: score_threshold {threshold!r} is not in [0, 1]")
+    calib_path = need(det / "calibration.json")
+    with loading(calib_path, "loading the calibrated simulated detector"):
+        SimulatedDetectorParams.from_json(calib_path)
+    # the detectors exactly as the evaluation builds them, then one forward pass on a dataset image
+    ckpt_path = need(det / "last.pt")
+    with loading(ckpt_path, "loading the detector as the evaluation does"):
+        detectors, det_info = detectors_for(preset, ckpt_path, None)
+    if det_info["score_threshold"] != threshold or "calibrated" not in detectors:
+        raise ProductError(f"{det}: the evaluation's detectors are not those of metrics.json and calibration.json")
+    with loading(ckpt_path, f"a detector forward pass on {image_path}"):
+        hit = detectors["real"].detect(Frame(np.array(Image.open(image_path).convert("RGB"))))
+    if not isinstance(hit, Detection) or not np.isfinite(hit.score) or not 0 <= hit.score <= 1 or (
+            hit.detected and (hit.box_xyxy is None or np.shape(hit.box_xyxy) != (4,) or not np.all(np.isfinite(hit.box_xyxy)))):
+        raise ProductError(f"{ckpt_path}: the forward pass gave a malformed detection {hit}")
     for stage in VARIANTS[variant][1]:
         d = stage_dir(preset, variant, seed, stage.name)
-        ck = load_rl_checkpoint(need(d / "checkpoint.pt"))
-        rows = list(csv.DictReader(need(d / "progress.csv").open()))
-        if len(rows) != ck["epoch"] or not rows or not 0 <= float(rows[-1]["eval_success_rate"]) <= 1:
-            raise ProductError(f"{d}/progress.csv has {len(rows)} rows for {ck['epoch']} checkpointed epochs")
-        json.loads(need(d / "config.json").read_text())
+        ck_path = need(d / "checkpoint.pt")
+        with loading(ck_path, "reading the RL checkpoint"):
+            ck = load_rl_checkpoint(ck_path)
+        # the policy as evaluation loads it (load_policy into the stage's env), and one action
+        with loading(ck_path, f"load_policy into {stage.env_id} and one action"):
+            env = gym.make(stage.env_id, **stage.env_kwargs)
+            try:
+                agent, _ = load_policy(ck_path, env)
+                obs, _ = env.reset(seed=0)
+                image = obs.get("image")
+                a = agent.act(obs["observation"][None], obs["desired_goal"][None],
+                              None if image is None else image[None], explore=False)[0]
+            finally:
+                env.close()
+        if np.shape(a) != env.action_space.shape or not np.all(np.isfinite(a)):
+            raise ProductError(f"{ck_path}: the loaded policy acts {a!r}, not a finite action of shape {env.action_space.shape}")
+        progress_path = need(d / "progress.csv")
+        with loading(progress_path, "reading"):
+            rows = list(csv.DictReader(progress_path.open()))
+            ok = len(rows) == ck["epoch"] and rows and 0 <= float(rows[-1]["eval_success_rate"]) <= 1
+        if not ok:
+            raise ProductError(f"{progress_path} has {len(rows)} rows for {ck['epoch']} checkpointed epochs")
+        config_path = need(d / "config.json")
+        with loading(config_path, "reading"):
+            json.loads(config_path.read_text())
     ev = root / "eval" / variant / f"seed{seed}"
-    result = json.loads(need(ev / "eval.json").read_text())
-    for mode in ("real", "simulated"):
-        r = result["results"][mode]
-        if len(r["episodes"]) != r["summary"]["episodes"] or not 0 <= r["summary"]["success_rate"] <= 1:
-            raise ProductError(f"{ev}/eval.json: malformed {mode} results")
-    gif = Image.open(need(ev / "episode000_real.gif"))
-    if getattr(gif, "n_frames", 1) < 2:
-        raise ProductError(f"{ev}/episode000_real.gif has one frame")
-    table = need(root / "paper" / "table1.md").read_text()
-    if table.count("\n|") < 3:
-        raise ProductError(f"{root / 'paper' / 'table1.md'} has no rows")
-    if Image.open(need(root / "paper" / "fig2.png")).size[0] < 100:
-        raise ProductError("fig2.png is not a figure")
+    eval_path = need(ev / "eval.json")
+    with loading(eval_path, "reading"):
+        result = json.loads(eval_path.read_text())
+        for mode in ("real", "simulated"):
+            r = result["results"][mode]
+            if len(r["episodes"]) != r["summary"]["episodes"] or not 0 <= r["summary"]["success_rate"] <= 1:
+                raise ProductError(f"{eval_path}: malformed {mode} results")
+    gif_path = need(ev / "episode000_real.gif")
+    with loading(gif_path, "reading"):
+        n_frames = getattr(Image.open(gif_path), "n_frames", 1)
+    if n_frames < 2:
+        raise ProductError(f"{gif_path} has one frame")
+    table_path = need(root / "paper" / "table1.md")
+    if table_path.read_text(errors="replace").count("\n|") < 3:
+        raise ProductError(f"{table_path} has no rows")
+    fig_path = need(root / "paper" / "fig2.png")
+    with loading(fig_path, "reading"):
+        width = Image.open(fig_path).size[0]
+    if width < 100:
+        raise ProductError(f"{fig_path} is not a figure")
     need(root / "paper" / "fig2_curves.csv")
     return checked
 

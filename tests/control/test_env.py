@@ -95,6 +95,20 @@ def test_step_reward_equals_batched_compute_reward(visibility_reward):
         rewards.append(r); terms.append(term)
         if term or trunc:
             e.reset()
+    # A constructed scene whose goal is reached on the first step: the success branch (reward 0,
+    # terminated) must agree between step() and compute_reward too, not only the -1 branch.
+    cfg = e.config.world
+    cube = np.array(cfg.region_center_xy_m, float)
+    n_slots = len(cfg.distractors)
+    scene = Scene(cube, cube + [0.005, 0.0], cube + [0.15, 0.1], np.array(cfg.camera_start_xy, float),
+                  (False,) * n_slots, np.zeros((n_slots, 2)), np.zeros((n_slots, 3)))
+    e.reset(seed=5, options={"scene": scene})
+    obs, r, term, trunc, info = e.step(np.zeros(4))
+    assert term and not trunc and info["is_success"]
+    assert r == visibility_reward * info["detected"]  # 0 for reaching the goal, plus the bonus
+    ag.append(obs["achieved_goal"]); dg.append(obs["desired_goal"]); infos.append(info)
+    rewards.append(r); terms.append(term)
+    assert terms.count(True) >= 1 and min(rewards) < 0  # both branches are in what is compared below
     ag, dg = np.array(ag), np.array(dg)
     np.testing.assert_array_equal(e.compute_reward(ag, dg, infos), rewards)
     batched_info = {"detected": np.array([i["detected"] for i in infos])}
@@ -125,10 +139,14 @@ def test_success_terminates_with_zero_reward():
 
 def test_time_out_is_truncation(env):
     env.reset(seed=1)
-    for t in range(env.config.max_episode_steps):
+    n = env.config.max_episode_steps
+    truncs = []
+    for t in range(n):
         _, r, term, trunc, _ = env.step(np.zeros(4))
         assert not term and r == -1.0
-    assert trunc
+        truncs.append(trunc)
+    # truncated exactly on the last step: never earlier
+    assert truncs == [False] * (n - 1) + [True], f"truncated at steps {[t + 1 for t, u in enumerate(truncs) if u]} of {n}"
 
 
 def test_camera_never_leaves_its_allowed_region(env):
@@ -182,7 +200,7 @@ class _AlwaysAt:
 def test_injected_detector_drives_the_estimate():
     blind = OccludedPushEnv(detector=_NeverDetects())
     obs, info = blind.reset(seed=0)
-    # nothing detected yet: the estimate is the gripper xy (TASK_SPEC)
+    # nothing detected yet: the estimate is the gripper xy (docs/spec.md)
     np.testing.assert_array_equal(obs["observation"][2:4], obs["observation"][0:2])
     assert obs["observation"][6] == 0.0 and not info["detected"]
     blind.close()

@@ -25,11 +25,15 @@ def test_calibration_recovers_a_known_detector():
         outcomes.append({"visible_fraction": float(v), "detected": d.detected,
                          "box_error_px": (d.box_xyxy - gt).tolist() if d.detected else None})
     fitted = calibrate(outcomes, score_threshold=0.9)
-    v = np.linspace(0.05, 0.95, 10)
-    assert np.max(np.abs(fitted.detection_probability(v) - paper_detection_curve()(v))) < 0.12
+    v = np.linspace(0.05, 0.95, 10)  # the bin centres: ~2000 outcomes each
+    # Measured (seeds 0-3): at most 0.014 off at the bin centres; the binomial standard error of a
+    # bin is at most sqrt(0.25 / 2000) = 0.011. 0.04 leaves room for that noise while a fit that is
+    # off by 0.1 anywhere fails.
+    assert np.max(np.abs(fitted.detection_probability(v) - paper_detection_curve()(v))) < 0.04
     assert np.all(np.diff(fitted.detection_probability.y) >= 0)
     s = fitted.box_sigma_px(np.array([0.25, 0.55, 0.85]))
-    np.testing.assert_allclose(s, 2.0 * (1 - np.array([0.25, 0.55, 0.85])), atol=0.2)
+    # measured: within 0.015 px of the truth
+    np.testing.assert_allclose(s, 2.0 * (1 - np.array([0.25, 0.55, 0.85])), atol=0.05)
     assert fitted.always_detect_first_frame is False
 
 

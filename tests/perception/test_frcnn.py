@@ -187,3 +187,31 @@ def test_inference_class_satisfies_the_detector_protocol():
     assert len(det.detect_batch(np.stack([image, image]))) == 2
     with pytest.raises(ValueError, match="64px images"):
         det.detect(Frame(np.zeros((32, 32, 3), np.uint8)))
+
+
+@pytest.mark.parametrize("input_scale", [2, 4])
+def test_detected_box_is_mapped_back_to_the_64px_frame(input_scale):
+    """The model runs on the image upscaled x input_scale; a box its heads put at the upscaled
+    resolution comes back in the 64 px frame's coordinates (box / scale), on the hit path."""
+    cfg = DetectorModelConfig(backbone="resnet18", input_scale=input_scale, box_head_dim=64)
+    model = build_model(cfg)
+    internal = cfg.internal_size_px
+    box_internal = torch.tensor([[20.0, 44.0, 64.0, 88.0]]) * (internal / 128)  # well inside the upscaled image
+    seen_sizes = []
+
+    def roi_heads(features, proposals, image_sizes, targets=None):  # the heads' output, at the model's input size
+        seen_sizes.extend(image_sizes)
+        return [{"boxes": box_internal.clone(), "scores": torch.tensor([0.995]), "labels": torch.tensor([1])}
+                for _ in image_sizes], {}
+
+    model.roi_heads.forward = roi_heads
+    det = FasterRCNNDetector(model, cfg, score_threshold=0.99)
+    image = np.full((64, 64, 3), 90, np.uint8)
+    d = det.detect(Frame(image))
+    assert seen_sizes == [(internal, internal)]  # the model did run on the upscaled image
+    assert d.detected and d.score == pytest.approx(0.995)
+    np.testing.assert_allclose(d.box_xyxy, box_internal[0].numpy() / input_scale, atol=1e-4)
+    assert np.all(d.box_xyxy >= 0) and np.all(d.box_xyxy <= 64)
+    # detect_batch: the same mapping for every image of a batch
+    for d in det.detect_batch(np.stack([image, image])):
+        np.testing.assert_allclose(d.box_xyxy, box_internal[0].numpy() / input_scale, atol=1e-4)

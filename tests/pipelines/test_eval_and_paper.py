@@ -100,3 +100,31 @@ def test_product_check_names_what_is_missing(tmp_path, monkeypatch):
     monkeypatch.setattr(pipeline, "artifacts_dir", lambda preset: tmp_path / preset)
     with pytest.raises(DatasetError, match="make dataset"):
         pipeline.check_products("smoke", "cam-static", 0)
+
+
+def _tiny_real_detector(threshold):
+    """An untrained smoke-sized Faster R-CNN behind the Detector protocol (deterministic weights)."""
+    import torch
+
+    from perception.frcnn import DetectorModelConfig, FasterRCNNDetector, build_model
+
+    torch.manual_seed(0)
+    cfg = DetectorModelConfig(backbone="resnet18", input_scale=1, box_head_dim=64)
+    return FasterRCNNDetector(build_model(cfg), cfg, score_threshold=threshold)
+
+
+def test_real_detector_evaluation_gives_identical_episode_records_on_two_runs(tmp_path):
+    """evaluate_policy with a real FasterRCNNDetector in the loop: the same checkpoint, detector and
+    seeds give the same per-episode records, run after run (the detector object is reused, as run()
+    reuses it for every policy)."""
+    import torch
+
+    torch.set_num_threads(2)
+    ck = _checkpoint(tmp_path)
+    det = _tiny_real_detector(threshold=0.0)  # every frame with a box is a detection: the real boxes drive the estimate
+    cfg = ev.EvalConfig(episodes=2, videos=0, eval_seed=20_000)
+    runs = [ev.evaluate_policy(ck, {"real": det}, cfg, tmp_path / f"eval{k}", log=lambda *a: None) for k in range(2)]
+    first, second = (r["results"]["real"]["episodes"] for r in runs)
+    assert len(first) == 2 and [e["seed"] for e in first] == [20_000, 20_001]
+    assert all(e["detection_rate"] == 1.0 for e in first)  # the detector's hit path ran on every step
+    assert first == second
