@@ -1,6 +1,7 @@
 """DDPG update speed at batch 128 with the paper's CNNs in actor and critic (cam-active-abstr),
-for implementation choices side by side in one run, then env steps/s during collection and the
-split of wall-clock between collection and updates in a short training run.
+for implementation choices side by side in one run, the privileged critic (no CNN in the critic) at
+the paper's and the cpu preset's sizes beside the symmetric one, then env steps/s during collection
+and the split of wall-clock between collection and updates in a short training run.
 
     python benchmarks/rl_updates.py [--updates 30]
 """
@@ -16,11 +17,17 @@ import numpy as np
 import torch
 
 import control.sim  # noqa: F401  (GL backend first)
-from control.agents import AgentConfig, Batch, DDPGAgent, DDPGConfig, ObservationLayout
+from control.agents import AgentConfig, Batch, DDPGAgent, DDPGConfig, ObservationLayout, PrivilegedLayout
+
+#: a privileged vector of the distractor env's shape (3 slots)
+PRIV_LAYOUT = PrivilegedLayout(gripper=(0, 2), cube=(2, 4), estimate=(4, 6), camera=(6, 8), distractors=(8, 17),
+                               rest=(17, 20))
 
 
 def batch(n: int, rng) -> Batch:
-    return Batch(obs=rng.uniform(-1, 1, (n, 7)).astype(np.float32), next_obs=rng.uniform(-1, 1, (n, 7)).astype(np.float32),
+    priv = rng.uniform(-1, 1, (n, 20)).astype(np.float32)
+    return Batch(privileged=priv, next_privileged=priv,
+                 obs=rng.uniform(-1, 1, (n, 7)).astype(np.float32), next_obs=rng.uniform(-1, 1, (n, 7)).astype(np.float32),
                  image=rng.integers(0, 255, (n, 64, 64, 3), dtype=np.uint8),
                  next_image=rng.integers(0, 255, (n, 64, 64, 3), dtype=np.uint8),
                  goal=rng.uniform(-1, 1, (n, 2)).astype(np.float32), action=rng.uniform(-1, 1, (n, 4)).astype(np.float32),
@@ -56,6 +63,17 @@ def main() -> None:
         for k, v in attrs.items():
             setattr(agent, k, v)
         rates[name] = time_updates(agent, b, args.updates)
+    critics = {  # (critic, hidden, batch)
+        "symmetric critic, 64 wide, batch 128 (paper)": ("symmetric", 64, 128),
+        "privileged critic, 64 wide, batch 128": ("privileged", 64, 128),
+        "symmetric critic, 256 wide, batch 256": ("symmetric", 256, 256),
+        "privileged critic, 256 wide, batch 256 (cpu preset)": ("privileged", 256, 256),
+    }
+    for name, (critic, hidden, size) in critics.items():
+        agent = DDPGAgent(AgentConfig(architecture="cam-active-abstr", critic=critic, hidden=hidden),
+                          DDPGConfig(batch_size=size), 7, 2, 4, ObservationLayout(), (64, 64, 3), seed=0,
+                          privileged_layout=PRIV_LAYOUT, privileged_dim=20)
+        rates[name] = time_updates(agent, batch(size, np.random.default_rng(0)), args.updates)
     base = rates[next(iter(rates))]
     for name, r in rates.items():
         print(f"{name:52s} {r:6.2f} updates/s  ({1e3 / r:6.1f} ms)  x{r / base:.2f}")
