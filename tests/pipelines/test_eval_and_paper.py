@@ -1,19 +1,23 @@
 import csv
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
+from control import experiments
 from control.agents import AgentConfigError
 from pipelines import eval_real_detector as ev
 from pipelines import paper
 from pipelines import rl
 
+REPO = Path(__file__).resolve().parents[2]
+
 
 def _checkpoint(tmp_path, variant="cam-static"):
     """An untrained agent saved as `make rl` saves it."""
-    _, stages = rl.VARIANTS[variant]
-    trainer, _ = rl.build_stage(variant, stages[-1], rl.PRESET_CONFIGS["smoke"], 0, tmp_path / variant, {})
+    _, stages = experiments.VARIANTS[variant]
+    trainer, _ = experiments.build_stage(variant, stages[-1], experiments.PRESET_CONFIGS["smoke"], 0, tmp_path / variant, {})
     trainer.save()
     return trainer.checkpoint_path
 
@@ -22,7 +26,7 @@ def test_same_seed_gives_the_same_episode_and_the_video_has_a_frame_per_step(tmp
     ck = _checkpoint(tmp_path)
     recorder = ev.RecordingDetector(ev.SimulatedDetector())
     env = gym.make(ev.EVAL_ENV_ID, detector=recorder)
-    agent, record = rl.load_policy(ck, env)
+    agent, record = experiments.load_policy(ck, env)
     assert record["variant"] == "cam-static"
     frames = []
     a = ev.run_episode(env, agent, 20_003, recorder, frames)
@@ -37,7 +41,7 @@ def test_a_policy_for_another_observation_size_is_refused(tmp_path):
     ck = _checkpoint(tmp_path)
     env = gym.make(ev.EVAL_ENV_ID, image_size_px=32)
     with pytest.raises(AgentConfigError, match="does not fit this env"):
-        rl.load_policy(ck, env)
+        experiments.load_policy(ck, env)
 
 
 def _eval(variant, seed, real, sim):
@@ -128,3 +132,30 @@ def test_real_detector_evaluation_gives_identical_episode_records_on_two_runs(tm
     assert len(first) == 2 and [e["seed"] for e in first] == [20_000, 20_001]
     assert all(e["detection_rate"] == 1.0 for e in first)  # the detector's hit path ran on every step
     assert first == second
+
+
+def test_an_exported_policy_loads_through_load_policy_and_acts_as_the_checkpoint(tmp_path, monkeypatch):
+    """paper --export writes policy.pt without optimiser state or RNG streams; load_policy takes it and
+    the policy acts exactly as the stage's checkpoint does. A committed first-wave policy loads too."""
+    import torch
+
+    from control.experiments import load_policy
+
+    monkeypatch.setattr(rl, "artifacts_dir", lambda preset: tmp_path / preset)
+    monkeypatch.setattr(paper, "artifacts_dir", lambda preset: tmp_path / preset)
+    assert rl.main(["--variant", "cam-static", "--preset", "smoke"]) == 0
+    written = paper.export_results("smoke", ["cam-static"], [0], tmp_path / "export")
+    policy = tmp_path / "export/rl/cam-static/seed0/policy.pt"
+    assert policy in written
+    saved = torch.load(policy, weights_only=True)
+    assert not any(k.endswith("_opt") for k in saved["agent"]) and "rng" not in saved
+    env = gym.make("control.envs:OccludedPushDistractors-v0")
+    obs, _ = env.reset(seed=3)
+    args = (obs["observation"][None], obs["desired_goal"][None], obs["image"][None])
+    exported, record = load_policy(policy, env)
+    original, _ = load_policy(rl.stage_dir("smoke", "cam-static", 0, "distractors") / "checkpoint.pt", env)
+    assert record["variant"] == "cam-static"
+    np.testing.assert_array_equal(exported.act(*args, explore=False), original.act(*args, explore=False))
+    first_wave, rec = load_policy(REPO / "results/cpu/rl/cam-static/seed0/policy.pt", env)
+    assert first_wave.cfg.image_merge == "after_first" and rec["variant"] == "cam-static"
+    assert np.all(np.abs(first_wave.act(*args, explore=False)) <= 1)

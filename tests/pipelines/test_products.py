@@ -9,7 +9,6 @@ untrained detector checkpoint in `make detector`'s format with its metrics and c
 import json
 import shutil
 
-import numpy as np
 import pytest
 import torch
 

@@ -1,7 +1,6 @@
 """The training loop: which scenes it collects, what the normaliser sees, and exact resumption."""
 
 import numpy as np
-import pytest
 import torch
 
 from control.agents.train import training_episode_seed
