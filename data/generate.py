@@ -255,6 +255,16 @@ def open_dataset(root: Path, image_size_px: int | None = None) -> dict:
                 raise KeyError(f"annotations/instances_{split}.json")
     except (KeyError, ValueError, TypeError) as e:
         raise DatasetError(f"{root} is not a well-formed dataset ({e}); delete it and run `make dataset`") from None
+    for split in ("train", "val"):
+        ann = root / "annotations" / f"instances_{split}.json"
+        try:
+            coco = json.loads(ann.read_text())
+            if not all(k in coco for k in ("images", "annotations", "categories")):
+                raise ValueError("no images / annotations / categories")
+        except ValueError as e:  # JSONDecodeError included: a truncated file
+            raise DatasetError(
+                f"{ann} is not a COCO file ({type(e).__name__}: {e}); rerun `make dataset` with the same preset: "
+                f"it rewrites the COCO files from the per-image records") from None
     if image_size_px is not None and size != image_size_px:
         raise DatasetError(
             f"{root} has {size}x{size} images but {image_size_px}x{image_size_px} are needed; regenerate with "

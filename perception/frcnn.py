@@ -151,10 +151,15 @@ def _load_detectron2_pickle(path: Path) -> dict[str, np.ndarray]:
                 return super().find_class(module, name)
             raise pickle.UnpicklingError(f"{path}: refusing to load {module}.{name} from a weights pickle")
 
-    with open(path, "rb") as f:
-        obj = SafeUnpickler(f, encoding="latin1").load()
+    try:
+        with open(path, "rb") as f:
+            obj = SafeUnpickler(f, encoding="latin1").load()
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError) as e:
+        raise WeightsError(f"{path} is not a readable detectron2 weights pickle ({type(e).__name__}: {e})") from None
     if isinstance(obj, dict) and "model" in obj and isinstance(obj["model"], dict):
         obj = obj["model"]
+    if not isinstance(obj, dict):
+        raise WeightsError(f"{path} does not hold a detectron2 weights dict")
     return {k: np.asarray(v) for k, v in obj.items()}
 
 
@@ -240,7 +245,7 @@ def read_weights_file(path: str | Path) -> dict[str, torch.Tensor]:
         raise WeightsError(f"weights file {path} not found")
     if path.suffix == ".pkl":
         return detectron2_to_torchvision(_load_detectron2_pickle(path))
-    sd = torch.load(path, map_location="cpu", weights_only=True)
+    sd = _torch_load(path, "weights file")
     if isinstance(sd, dict) and "model" in sd and isinstance(sd["model"], dict):
         sd = sd["model"]
     if not isinstance(sd, dict):
@@ -343,11 +348,21 @@ class FasterRCNNDetector:
         return cls(model, cfg, score_threshold, device)
 
 
+def _torch_load(path: Path, what: str):
+    """torch.load(weights_only=True), a truncated or foreign file turned into one WeightsError."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, garbage, a pickle of other objects: many kinds
+        first = str(e).splitlines()[0][:120] if str(e) else ""
+        raise WeightsError(f"{path} is not a readable {what} ({type(e).__name__}: {first}); "
+                           f"give another file, or delete it and run `make detector` again") from None
+
+
 def load_checkpoint(path: str | Path) -> dict:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no detector checkpoint at {path}; run `make detector`")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    ckpt = _torch_load(path, "detector checkpoint")
     if not isinstance(ckpt, dict) or "model" not in ckpt or "model_config" not in ckpt:
         raise WeightsError(f"{path} is not a detector checkpoint written by `make detector`")
     return ckpt

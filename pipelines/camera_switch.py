@@ -18,6 +18,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from control.agents import AgentConfigError
 from perception.detector import SimulatedDetector
 from pipelines.eval_real_detector import RecordingDetector, run_episode
 
@@ -40,7 +41,11 @@ def main(argv: list[str] | None = None) -> int:
         for label, (env_mode, override) in MODES.items():
             recorder = RecordingDetector(SimulatedDetector())
             env = gym.make("control.envs:OccludedPush-v0", detector=recorder, camera_mode=env_mode)
-            agent, _ = load_policy(ck, env)
+            try:
+                agent, _ = load_policy(ck, env)
+            except (AgentConfigError, FileNotFoundError) as e:
+                print(f"error: {e}", file=sys.stderr)
+                return 2
             agent.cfg = replace(agent.cfg, camera_override=override)
             episodes, moved = [], []
             for i in range(args.episodes):

@@ -90,8 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     cfg = replace(PRESET_CONFIGS[args.preset], seed=args.seed)
     if args.n_train is not None or args.n_val is not None:
-        cfg = replace(cfg, n_train=args.n_train if args.n_train is not None else cfg.n_train,
-                      n_val=args.n_val if args.n_val is not None else cfg.n_val)
+        try:
+            cfg = replace(cfg, n_train=args.n_train if args.n_train is not None else cfg.n_train,
+                          n_val=args.n_val if args.n_val is not None else cfg.n_val)
+        except DatasetError as e:
+            print(f"error: {e} (--n-train / --n-val)", file=sys.stderr)
+            return 2
     root = args.out or artifacts_dir(args.preset) / "dataset"
     root.mkdir(parents=True, exist_ok=True)
     try:

@@ -214,7 +214,11 @@ def main(argv: list[str] | None = None) -> int:
     preset = PRESET_CONFIGS[args.preset]
     model_cfg, train_cfg = preset.model, replace(preset.train, seed=args.seed)
     if args.backbone:
-        model_cfg = replace(model_cfg, backbone=args.backbone)
+        try:
+            model_cfg = replace(model_cfg, backbone=args.backbone)
+        except ValueError as e:
+            print(f"error: --backbone: {e}", file=sys.stderr)
+            return 2
     pretrained = bool(args.weights or args.torchvision_coco)
     if pretrained:
         # torchvision's 1024-wide box head, so a COCO detection file fills it too
@@ -255,7 +259,11 @@ def main(argv: list[str] | None = None) -> int:
     optimizer = None
     start_epoch, iteration, init_info = 0, 0, None
     if ckpt_path.exists():
-        ckpt = load_checkpoint(ckpt_path)
+        try:
+            ckpt = load_checkpoint(ckpt_path)
+        except WeightsError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         if ckpt["model_config"] != model_cfg.to_dict():
             print(f"error: {ckpt_path} was trained with another model configuration; use another --out or delete it",
                   file=sys.stderr)

@@ -1,0 +1,86 @@
+"""A user's mistakes at the command line: one line naming the file or value, the fix, exit status 2,
+never a traceback."""
+
+import pytest
+
+from data.generate import DatasetConfig, finalize, generate
+from pipelines import camera_switch
+from pipelines import dataset as dataset_stage
+from pipelines import detector as detector_stage
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in err if not line.startswith("warning")]
+    assert len(err) == 1 and "Traceback" not in err[0], err
+    return err[0]
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ds")
+    cfg = DatasetConfig(n_train=2, n_val=1)
+    generate(cfg, root, workers=1)
+    finalize(cfg, root, {})
+    return root
+
+
+def test_unknown_backbone(tmp_path, capsys, tiny_dataset):
+    rc = detector_stage.main(["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(tmp_path / "d"),
+                              "--backbone", "resnet9000"])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "resnet9000" in line and "choose one of" in line
+
+
+def test_negative_number_of_training_images(tmp_path, capsys):
+    rc = dataset_stage.main(["--preset", "smoke", "--out", str(tmp_path / "ds"), "--n-train", "-3"])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "n_train >= 1" in line and "--n-train" in line
+
+
+@pytest.mark.parametrize("content", [b"", b"garbage bytes", b"\x80\x04K\x01."])
+@pytest.mark.parametrize("suffix", [".pth", ".pkl"])
+def test_garbage_or_truncated_weights_file(tmp_path, capsys, tiny_dataset, content, suffix):
+    w = tmp_path / f"weights{suffix}"
+    w.write_bytes(content)
+    rc = detector_stage.main(["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(tmp_path / "d"),
+                              "--weights", str(w)])
+    line = _one_error_line(capsys)
+    assert rc == 2 and str(w) in line
+
+
+def test_truncated_detector_checkpoint_on_resume(tmp_path, capsys, tiny_dataset):
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "last.pt").write_bytes(b"PK\x03\x04 cut here")
+    rc = detector_stage.main(["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(out)])
+    line = _one_error_line(capsys)
+    assert rc == 2 and str(out / "last.pt") in line and "not a readable detector checkpoint" in line
+
+
+def test_truncated_coco_file_in_a_finished_dataset(tmp_path, capsys):
+    import shutil
+
+    root = tmp_path / "ds"
+    cfg = DatasetConfig(n_train=2, n_val=1)
+    generate(cfg, root, workers=1)
+    finalize(cfg, root, {})
+    ann = root / "annotations" / "instances_val.json"
+    good = ann.read_bytes()
+    ann.write_bytes(good[: len(good) // 2])
+    rc = detector_stage.main(["--preset", "smoke", "--dataset", str(root), "--out", str(tmp_path / "d")])
+    line = _one_error_line(capsys)
+    assert rc == 2 and str(ann) in line and "rerun `make dataset`" in line
+    # the fix the message names works: rerunning the dataset stage rewrites the COCO files
+    finalize(cfg, root, {})
+    assert ann.read_bytes() == good
+    shutil.rmtree(root)
+
+
+@pytest.mark.parametrize("content", [b"", b"not a checkpoint"])
+def test_camera_switch_on_a_garbage_checkpoint(tmp_path, capsys, content):
+    ck = tmp_path / "checkpoint.pt"
+    ck.write_bytes(content)
+    rc = camera_switch.main([str(ck), "--episodes", "1"])
+    err = [line for line in capsys.readouterr().err.strip().splitlines()]
+    assert rc == 2 and len(err) == 1 and str(ck) in err[0] and "Traceback" not in err[0]
