@@ -149,11 +149,13 @@ def _load_detectron2_pickle(path: Path) -> dict[str, np.ndarray]:
         def find_class(self, module, name):
             if (module, name) in allowed:
                 return super().find_class(module, name)
-            raise pickle.UnpicklingError(f"{path}: refusing to load {module}.{name} from a weights pickle")
+            raise WeightsError(f"{path}: refusing to load {module}.{name} from a weights pickle")
 
     try:
         with open(path, "rb") as f:
             obj = SafeUnpickler(f, encoding="latin1").load()
+    except WeightsError:
+        raise
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError) as e:
         raise WeightsError(f"{path} is not a readable detectron2 weights pickle ({type(e).__name__}: {e})") from None
     if isinstance(obj, dict) and "model" in obj and isinstance(obj["model"], dict):

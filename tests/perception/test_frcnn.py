@@ -167,7 +167,7 @@ def test_weights_pickle_that_runs_code_is_refused(tmp_path):
 
     path = tmp_path / "evil.pkl"
     path.write_bytes(pickle.dumps({"model": {"x": Evil()}}))
-    with pytest.raises(pickle.UnpicklingError, match="refusing"):
+    with pytest.raises(WeightsError, match="refusing to load posix.getcwd"):  # a WeightsError: the CLI's one line
         read_weights_file(path)
 
 
