@@ -75,10 +75,6 @@ class DDPGAgent:
         return privileged_features(torch.as_tensor(privileged, dtype=torch.float32),
                                    torch.as_tensor(goal, dtype=torch.float32), self.privileged_layout)
 
-    def raw_features(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return self._features(obs, goal).numpy()
-
     def update_normalizers(self, obs: np.ndarray, goal: np.ndarray, privileged: np.ndarray | None) -> None:
         """Feed the running statistics with one episode's (relabelled) inputs."""
         with torch.no_grad():

@@ -149,26 +149,24 @@ def run_episodes(envs: gym.vector.VectorEnv, agent: DDPGAgent | None, explore: b
     return episodes, stats
 
 
-def save_atomic(obj, path: Path) -> None:
+def _replace_atomically(path: Path, write: Callable[[str], None]) -> None:
+    """``write(tmp)`` into a temporary file beside ``path``, then rename it over ``path``."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
     os.close(fd)
     try:
-        torch.save(obj, tmp)
+        write(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+def save_atomic(obj, path: Path) -> None:
+    _replace_atomically(path, lambda tmp: torch.save(obj, tmp))
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    _replace_atomically(path, lambda tmp: Path(tmp).write_text(text))
 
 
 class Trainer:
