@@ -15,8 +15,6 @@ files whatever the number of workers or interruptions.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
@@ -24,6 +22,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from control.sim import PushWorld, WorldConfig, camera_region, sample_scene
+from data.io import write_bytes
 from perception.boxes import xyxy_to_xywh
 
 CATEGORY = {"id": 1, "name": "cube", "supercategory": "object"}
@@ -63,20 +62,6 @@ class DatasetConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         return json.loads(json.dumps(d))  # tuples -> lists: what the JSON will hold
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same folder and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def image_rng(seed: int, index: int) -> np.random.Generator:
@@ -163,8 +148,8 @@ def _init_worker(cfg: DatasetConfig, root: str) -> None:
 def generate_one(index: int) -> int:
     assert _WORLD is not None and _CFG is not None and _ROOT is not None
     image, record = render_example(_WORLD, _CFG, index)
-    write_atomic(image_path(_ROOT, record), encode_png(image))
-    write_atomic(record_path(_ROOT, index), json.dumps(record, sort_keys=True).encode())
+    write_bytes(image_path(_ROOT, record), encode_png(image))
+    write_bytes(record_path(_ROOT, index), json.dumps(record, sort_keys=True).encode())
     return index
 
 
@@ -217,11 +202,11 @@ def finalize(cfg: DatasetConfig, root: Path, info: dict) -> dict:
     for split, indices in (("train", range(cfg.n_train)), ("val", range(cfg.n_train, cfg.n_images))):
         records = load_records(root, indices)
         coco = coco_dict(cfg, records, split, info)
-        write_atomic(root / "annotations" / f"instances_{split}.json", json.dumps(coco).encode())
+        write_bytes(root / "annotations" / f"instances_{split}.json", json.dumps(coco).encode())
         summary[split] = {"images": len(coco["images"]), "annotations": len(coco["annotations"])}
     manifest = {"format_version": FORMAT_VERSION, "config": cfg.to_dict(), "info": info, "splits": summary,
                 "image_size_px": cfg.world.image_size_px}
-    write_atomic(root / "dataset.json", json.dumps(manifest, indent=2).encode())
+    write_bytes(root / "dataset.json", json.dumps(manifest, indent=2).encode())
     return manifest
 
 
@@ -237,7 +222,7 @@ def check_existing(cfg: DatasetConfig, root: Path) -> None:
                 f"folder or delete it to regenerate"
             )
     else:
-        write_atomic(marker, json.dumps(cfg.to_dict(), indent=2, sort_keys=True).encode())
+        write_bytes(marker, json.dumps(cfg.to_dict(), indent=2, sort_keys=True).encode())
 
 
 def open_dataset(root: Path, image_size_px: int | None = None) -> dict:

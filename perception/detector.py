@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+
+from data.io import write_json
 
 
 @dataclass(frozen=True)
@@ -111,12 +111,7 @@ class SimulatedDetectorParams:
 
     def to_json(self, path: str | Path) -> None:
         """Write atomically (temp file + rename)."""
-        path = Path(path)
-        d = asdict(self)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump(d, f, indent=2)
-        os.replace(tmp, path)
+        write_json(path, asdict(self))
 
     @classmethod
     def from_json(cls, path: str | Path) -> "SimulatedDetectorParams":

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from data.generate import DatasetConfig, DatasetError, check_existing, finalize, generate, is_done, load_records
-from pipelines.common import PRESETS, artifacts_dir, progress, run_info
+from data.io import run_info, write_bytes
+from pipelines.common import PRESETS, artifacts_dir, progress
 
 PRESET_CONFIGS = {
     "smoke": DatasetConfig(n_train=48, n_val=16),
@@ -49,8 +50,6 @@ def gallery(root: Path, out: Path, n: int = 24, seed: int = 0) -> None:
     """Sample val images (positives and negatives) with their amodal box and v."""
     import cv2
 
-    from data.generate import write_atomic
-
     coco = json.loads((root / "annotations" / "instances_val.json").read_text())
     by_image = {a["image_id"]: a for a in coco["annotations"]}
     images = coco["images"]
@@ -75,7 +74,7 @@ def gallery(root: Path, out: Path, n: int = 24, seed: int = 0) -> None:
     rows = [np.concatenate(tiles[i : i + cols], axis=1) for i in range(0, len(tiles), cols)]
     sheet = np.concatenate(rows, axis=0)
     ok, buf = cv2.imencode(".png", sheet)
-    write_atomic(out, buf.tobytes())
+    write_bytes(out, buf.tobytes())
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,11 +12,8 @@ from __future__ import annotations
 
 import argparse
 import csv
-import io
 import json
-import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -24,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from data.generate import DatasetError, open_dataset, write_atomic
+from data.generate import DatasetError, open_dataset
+from data.io import replace_atomically, repo_relative, run_info, save_torch, write_bytes, write_json
 from perception.coco_data import CocoCubeDataset, collate
 from perception.detector_train import (
     VISIBILITY_BINS, NonFiniteLossError, TrainConfig, calibrate, coco_ap, make_optimizer, per_image_outcomes,
@@ -34,7 +32,7 @@ from perception.frcnn import (
     DetectorModelConfig, WeightsError, build_model, detectron2_model_config, is_detectron2_file, load_checkpoint,
     load_pretrained, read_weights_file, torchvision_coco_resnet50_state,
 )
-from pipelines.common import PRESETS, artifacts_dir, run_info
+from pipelines.common import PRESETS, artifacts_dir
 
 #: Lifting plane: the env's default (cube mid-height above the table top), see control.envs.
 LIFT_PLANE_ABOVE_TABLE_M = 0.03
@@ -72,9 +70,7 @@ PRESET_CONFIGS = {
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    write_atomic(path, buf.getvalue())
+    save_torch(path, state)
 
 
 def append_csv(path: Path, row: dict) -> None:
@@ -152,11 +148,8 @@ def plot_detection_rate(table: list[dict], params, path: Path) -> None:
     ax.legend(fontsize=7, loc="lower right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
-    os.close(fd)
-    fig.savefig(tmp, dpi=120)
+    replace_atomically(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def plot_predictions(val: CocoCubeDataset, preds: list[dict], coco_val: dict, threshold: float, path: Path,
@@ -191,7 +184,7 @@ def plot_predictions(val: CocoCubeDataset, preds: list[dict], coco_val: dict, th
         bottom.append(pr)
     sheet = np.concatenate([np.concatenate(top, 1), np.concatenate(bottom, 1)], 0)
     ok, buf = cv2.imencode(".png", sheet)
-    write_atomic(path, buf.tobytes())
+    write_bytes(path, buf.tobytes())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -282,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     iters_per_epoch = train_cfg.iters_per_epoch or -(-len(train) // train_cfg.batch_size)
-    info = run_info(dataset=str(dataset_root), dataset_info=manifest.get("info", {}), preset=args.preset, seed=args.seed)
+    info = run_info(dataset=repo_relative(dataset_root), dataset_info=manifest.get("info", {}), preset=args.preset, seed=args.seed)
     writer = None
     if start_epoch < train_cfg.epochs and not args.eval_only:
         from torch.utils.tensorboard import SummaryWriter
@@ -339,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     result = evaluate_and_calibrate(model, model_cfg, val, coco_val, threshold, plane_z, out)
     result.update({"model_config": model_cfg.to_dict(), "train_config": train_cfg.to_dict(), "init": init_info,
                    "run_info": info, "train_images": len(train), "val_images": len(val)})
-    write_atomic(out / "metrics.json", json.dumps(result, indent=2).encode())
+    write_json(out / "metrics.json", result)
     o = result["coco"]
     print(json.dumps({"AP": o["overall"], "AP_v>=0.3": o["v_at_least_0.3"],
                       **{k: v for k, v in o.items() if k.startswith("v_0")},

@@ -29,9 +29,9 @@ import numpy as np
 
 from control.agents import AgentConfigError
 from control.envs import OBSERVATION_FIELDS
-from data.generate import write_atomic
+from data.io import replace_atomically, repo_relative, run_info, write_json, write_text
 from perception.detector import Detection, Frame, SimulatedDetector, SimulatedDetectorParams
-from pipelines.common import PRESETS, artifacts_dir, run_info
+from pipelines.common import PRESETS, artifacts_dir
 
 EVAL_ENV_ID = "control.envs:OccludedPushDistractors-v0"
 DETECTOR_MODES = ("real", "simulated", "calibrated")
@@ -171,9 +171,8 @@ def write_gif(frames: list[np.ndarray], path: Path, fps: float = 4.0) -> None:
     from PIL import Image
 
     images = [Image.fromarray(f) for f in frames + [frames[-1]] * 3]  # linger on the last frame
-    tmp = path.with_name("." + path.name + ".tmp")
-    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
-    tmp.replace(path)
+    replace_atomically(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                                                        duration=int(1000 / fps), loop=0))
 
 
 # ---------------------------------------------------------------------------------------- one policy
@@ -191,8 +190,8 @@ def detectors_for(preset: str, detector_path: Path, threshold: float | None) -> 
     calib = det_dir / "calibration.json"
     if calib.exists():
         dets["calibrated"] = SimulatedDetector(SimulatedDetectorParams.from_json(calib))
-    return dets, {"detector": str(detector_path), "score_threshold": threshold,
-                  "calibration": str(calib) if calib.exists() else None}
+    return dets, {"detector": repo_relative(detector_path), "score_threshold": threshold,
+                  "calibration": repo_relative(calib) if calib.exists() else None}
 
 
 def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir: Path, log=print) -> dict:
@@ -221,7 +220,7 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
         s = results[mode]["summary"]
         log(f"  {mode:10s} success {s['success_rate']:.2f} +- {s['success_se']:.2f}  detection rate "
             f"{s['detection_rate']:.2f}  estimate error {100 * s['estimate_error_m']:.1f} cm  ({s['wall_s']:.0f} s)")
-    return {"policy": {"checkpoint": str(checkpoint), "variant": record["variant"], "seed": record["seed"],
+    return {"policy": {"checkpoint": repo_relative(checkpoint), "variant": record["variant"], "seed": record["seed"],
                        "epoch": record["epoch"], "env_steps": record["env_steps"], "wall_s": record["wall_s"]},
             "results": results}
 
@@ -231,7 +230,7 @@ def aggregate(evals: list[dict]) -> dict:
     """Per variant: each mode's success mean and standard error over seeds (each seed = one policy)."""
     rows: dict[str, dict] = {}
     for e in evals:
-        v = e["policy"]["variant"]
+        v = e["policy"].get("run", e["policy"]["variant"])
         row = rows.setdefault(v, {"seeds": [], "env_steps": []})
         row["seeds"].append(e["policy"]["seed"])
         row["env_steps"].append(e["policy"]["env_steps"])
@@ -261,21 +260,24 @@ def table_markdown(agg: dict, episodes: int) -> str:
     order = [v for v in PAPER_TABLE1 if v in agg] + sorted(v for v in agg if v not in PAPER_TABLE1)
     for v in order:
         a = agg[v]
-        paper = PAPER_TABLE1.get(v)
-        lines.append(f"| {ROW_NAMES.get(v, v)} | {len(a['seeds'])} | {cell(a.get('real'))} | {cell(a.get('simulated'))} | "
+        base, _, tag = v.partition("+")
+        paper = PAPER_TABLE1.get(base)
+        name = ROW_NAMES.get(base, base) + (f" (+{tag})" if tag else "")
+        lines.append(f"| {name} | {len(a['seeds'])} | {cell(a.get('real'))} | {cell(a.get('simulated'))} | "
                      f"{cell(a.get('calibrated'))} | {f'{paper[0]} ± {paper[1]}' if paper else '-'} |")
     return "\n".join(lines) + "\n"
 
 
-def last_stage_checkpoint(preset: str, variant: str, seed: int) -> Path:
+def last_stage_checkpoint(preset: str, variant: str, seed: int, tag: str = "") -> Path:
     from pipelines.rl import VARIANTS, stage_dir
 
-    return stage_dir(preset, variant, seed, VARIANTS[variant][1][-1].name) / "checkpoint.pt"
+    return stage_dir(preset, variant, seed, VARIANTS[variant][1][-1].name, tag) / "checkpoint.pt"
 
 
 def run(preset: str, variants: list[str], seeds: list[int], cfg: EvalConfig, detector_path: Path | None = None,
-        out_root: Path | None = None, log=print) -> dict:
-    """Evaluate every (variant, seed) with a finished last stage; aggregate all evaluations found."""
+        out_root: Path | None = None, log=print, tag: str = "") -> dict:
+    """Evaluate every (variant, seed) with a finished last stage (of the runs tagged ``tag``, as `make rl
+    ARGS=--tag`); aggregate all evaluations found. A tagged run is its own row, ``<variant>+<tag>``."""
     from control.experiments import VARIANTS
     from control.agents.train import load_checkpoint
 
@@ -288,11 +290,13 @@ def run(preset: str, variants: list[str], seeds: list[int], cfg: EvalConfig, det
     settings = {"eval": asdict(cfg), **det_info}
     for v in variants:
         for seed in seeds:
-            ck = last_stage_checkpoint(preset, v, seed)
+            ck = last_stage_checkpoint(preset, v, seed, tag)
             if not ck.exists():
-                log(f"skip {v} seed {seed}: no checkpoint at {ck} (run `make rl PRESET={preset} VARIANT={v} SEED={seed}`)")
+                log(f"skip {v} seed {seed}: no checkpoint at {ck} (run `make rl PRESET={preset} VARIANT={v} SEED={seed}"
+                    + (f" ARGS='--tag {tag}'" if tag else "") + "`)")
                 continue
-            out = out_root / v / f"seed{seed}"
+            run_name = f"{v}+{tag}" if tag else v
+            out = out_root / run_name / f"seed{seed}"
             done = out / "eval.json"
             epoch = load_checkpoint(ck)["epoch"]
             if done.exists():
@@ -302,12 +306,13 @@ def run(preset: str, variants: list[str], seeds: list[int], cfg: EvalConfig, det
                     continue
             log(f"{v} seed {seed}: {ck} (epoch {epoch}), {cfg.episodes} episodes per detector")
             result = evaluate_policy(ck, detectors, cfg, out, log)
-            write_atomic(done, json.dumps({**result, "settings": settings, **run_info()}, indent=1).encode())
+            result["policy"]["run"] = run_name
+            write_json(done, {**result, "settings": settings, **run_info()}, indent=1)
     evals = [json.loads(p.read_text()) for p in sorted(out_root.glob("*/seed*/eval.json"))]
     evals = [e for e in evals if e["settings"] == settings]
     agg = aggregate(evals)
-    write_atomic(out_root / "table1.json", json.dumps({"settings": settings, "rows": agg}, indent=1).encode())
-    write_atomic(out_root / "table1.md", table_markdown(agg, cfg.episodes).encode())
+    write_json(out_root / "table1.json", {"settings": settings, "rows": agg}, indent=1)
+    write_text(out_root / "table1.md", table_markdown(agg, cfg.episodes))
     return agg
 
 
@@ -320,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--score-threshold", type=float, default=None)
     p.add_argument("--episodes", type=int, default=None, help="default: the preset's (smoke 3, cpu/paper 100)")
     p.add_argument("--videos", type=int, default=None)
+    p.add_argument("--tag", default="", help="evaluate the runs made with `make rl ARGS='--tag TAG'`")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     import torch
@@ -330,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = replace(cfg, **{k: v for k, v in (("episodes", args.episodes), ("videos", args.videos),
                                                 ("score_threshold", args.score_threshold)) if v is not None})
         out_root = artifacts_dir(args.preset) / "eval"
-        run(args.preset, args.variants, args.seeds, cfg, args.detector, out_root)
+        run(args.preset, args.variants, args.seeds, cfg, args.detector, out_root, tag=args.tag)
     except (ValueError, FileNotFoundError, AgentConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data.generate import write_atomic
+from data.io import save_torch, write_bytes, write_text
 from pipelines.common import PRESETS, artifacts_dir
 
 #: docs/spec.md "Variants to run" (+ the no-pretraining active run of Fig. 2a, + ours: moving-eye pretraining).
@@ -111,12 +111,12 @@ def figure2(preset: str, seeds: list[int], out_dir: Path) -> list[dict]:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
-    write_atomic(out_dir / "fig2.png", buf.getvalue())
+    write_bytes(out_dir / "fig2.png", buf.getvalue())
     text = io.StringIO()
     w = csv.DictWriter(text, fieldnames=["panel", "curve", "variant", "seeds", "env_steps", "success_mean", "success_se"])
     w.writeheader()
     w.writerows(rows)
-    write_atomic(out_dir / "fig2_curves.csv", text.getvalue().encode())
+    write_text(out_dir / "fig2_curves.csv", text.getvalue())
     return rows
 
 
@@ -126,7 +126,7 @@ def export_results(preset: str, variants: list[str], seeds: list[int], dest: Pat
     evaluations, Table 1, Fig. 2 and the first episode video of each run."""
     import shutil
 
-    from control.agents.train import save_atomic, load_checkpoint
+    from control.agents.train import load_checkpoint
     from pipelines.rl import VARIANTS, stage_dir
 
     root = artifacts_dir(preset)
@@ -152,7 +152,7 @@ def export_results(preset: str, variants: list[str], seeds: list[int], dest: Pat
                 ck["agent"] = {k: val for k, val in ck["agent"].items() if not k.endswith("_opt")}
                 ck.pop("rng", None), ck.pop("agent_rng", None), ck.pop("torch_rng", None)
                 (dest / run).mkdir(parents=True, exist_ok=True)
-                save_atomic(ck, dest / run / "policy.pt")
+                save_torch(dest / run / "policy.pt", ck)
                 written.append(dest / run / "policy.pt")
             ev = root / "eval" / v / f"seed{s}"
             put(ev / "eval.json", f"eval/{v}/seed{s}/eval.json")
@@ -189,7 +189,7 @@ def run(preset: str, variants: list[str], seeds: list[int], train: bool = True, 
             return rc
         ev = artifacts_dir(preset) / "eval"
         for name in ("table1.md", "table1.json"):
-            write_atomic(out / name, (ev / name).read_bytes())
+            write_bytes(out / name, (ev / name).read_bytes())
     figure2(preset, seeds, out)
     print(f"\nTable 1: {out / 'table1.md'}\nFig. 2: {out / 'fig2.png'} (curves: {out / 'fig2_curves.csv'})\n"
           f"videos: {artifacts_dir(preset) / 'eval'}/<variant>/seed<k>/episode000_real.gif")

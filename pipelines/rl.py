@@ -19,13 +19,19 @@ from pathlib import Path
 from control.agents import AgentConfigError
 from control.agents.ddpg import NonFiniteLossError
 from control.experiments import PRESET_CONFIGS, VARIANTS, apply_settings, build_stage
-from data.generate import write_atomic
-from pipelines.common import PRESETS, artifacts_dir, run_info
+from data.io import repo_relative, run_info, write_json
+from pipelines.common import PRESETS, artifacts_dir
 
 
 def _cycle_progress():
-    """A progress bar over each epoch's cycles."""
+    """A progress bar over each epoch's cycles on a terminal; none in a log, where the trainer's one line
+    per epoch says enough."""
+    import sys
+
     from tqdm import tqdm
+
+    if not sys.stderr.isatty():
+        return None
 
     state = {"bar": None}
 
@@ -100,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             trainer, record = build_stage(args.variant, stage, preset, args.seed, run_dir, overrides, run_info())
             record["settings"], record["tag"] = list(args.settings), args.tag
-            write_atomic(run_dir / "config.json", json.dumps(record, indent=2, default=str).encode())
+            write_json(run_dir / "config.json", record, default=str)
             print(f"== {args.variant} / {stage.name} (seed {args.seed}) -> {run_dir}")
             print(trainer.replay.describe())
             resumed = trainer.resume()
@@ -114,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
         summary.append({"stage": stage.name, "epochs": trainer.epoch, "env_steps": trainer.env_steps,
-                        "wall_s": round(trainer.wall_s, 1), "dir": str(run_dir)})
+                        "wall_s": round(trainer.wall_s, 1), "dir": repo_relative(run_dir)})
         previous = run_dir / "checkpoint.pt"
     print(json.dumps(summary, indent=1))
     return 0

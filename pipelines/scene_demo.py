@@ -9,16 +9,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from control.sim import PushWorld, WorldConfig, sample_scene
+from data.io import git_sha, write_bytes, write_json
 from perception.boxes import box_centre
 from perception.camera import lift_to_plane
 
@@ -114,25 +112,6 @@ def start_statistics(cfg: WorldConfig, n_scenes: int, seed: int, lift_heights_m=
     }
 
 
-def _write_atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp" + path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def _git_sha() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("docs/scenes.png"), help="contact sheet PNG")
@@ -145,13 +124,14 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--scenes and --stats-scenes must be >= 1")
     cfg = WorldConfig()
     sheet = contact_sheet(cfg, args.scenes, args.seed)
-    _write_atomic(args.out, lambda tmp: cv2.imwrite(tmp, cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)))
+    ok, png = cv2.imencode(".png", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    write_bytes(args.out, png.tobytes())
     print(f"contact sheet: {args.out} ({args.scenes} scenes, seed {args.seed})")
     if args.stats:
         stats = start_statistics(cfg, args.stats_scenes, args.seed)
         stats["command"] = "python -m pipelines.scene_demo " + " ".join(sys.argv[1:] if argv is None else argv)
-        stats["git_sha"] = _git_sha()
-        _write_atomic(args.stats, lambda tmp: Path(tmp).write_text(json.dumps(stats, indent=2)))
+        stats["git_sha"] = git_sha()
+        write_json(args.stats, stats)
         print(json.dumps({k: stats[k] for k in ("v_below_0.2_by_distractor_count", "without_distractors",
                                                  "cube_fully_in_frame", "amodal_px", "lifting_error_m_fully_visible")}, indent=1))
         print(f"statistics: {args.stats}")

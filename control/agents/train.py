@@ -12,8 +12,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +24,7 @@ import torch
 from control.agents.config import AgentConfigError
 from control.agents.ddpg import DDPGAgent
 from control.agents.replay import Episode, EpisodeReplay, her_goal_index
+from data.io import save_torch, write_text
 
 CHECKPOINT_VERSION = 1
 
@@ -149,26 +148,6 @@ def run_episodes(envs: gym.vector.VectorEnv, agent: DDPGAgent | None, explore: b
     return episodes, stats
 
 
-def _replace_atomically(path: Path, write: Callable[[str], None]) -> None:
-    """``write(tmp)`` into a temporary file beside ``path``, then rename it over ``path``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def save_atomic(obj, path: Path) -> None:
-    _replace_atomically(path, lambda tmp: torch.save(obj, tmp))
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    _replace_atomically(path, lambda tmp: Path(tmp).write_text(text))
-
-
 class Trainer:
     """Owns the agent, the replay, the envs and the run folder of one training stage."""
 
@@ -197,13 +176,13 @@ class Trainer:
     def save(self) -> None:
         if self.loop.checkpoint_replay:
             rs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in self.replay.state().items()}
-            save_atomic({"epoch": self.epoch, "replay": rs}, self.run_dir / "replay.pt")
-        save_atomic({
+            save_torch(self.run_dir / "replay.pt", {"epoch": self.epoch, "replay": rs})
+        save_torch(self.checkpoint_path, {
             "version": CHECKPOINT_VERSION, "epoch": self.epoch, "env_steps": self.env_steps, "wall_s": self.wall_s,
             "eval_wall_s": self.eval_wall_s, "agent": self.agent.state_dict(), "rng": self.rng.bit_generator.state,
             "agent_rng": self.agent.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
             "config": json.loads(json.dumps(self.config_record, default=str)), "history": self.history,
-        }, self.checkpoint_path)
+        })
 
     def resume(self) -> bool:
         """Continue from this run folder's checkpoint if there is one."""
@@ -337,7 +316,7 @@ class Trainer:
         w = csv.DictWriter(buf, fieldnames=list(self.history[0]), extrasaction="ignore", lineterminator="\n")
         w.writeheader()
         w.writerows(self.history)
-        write_text_atomic(self.run_dir / "progress.csv", buf.getvalue())
+        write_text(self.run_dir / "progress.csv", buf.getvalue())
 
     def _log_row(self, row: dict, writer) -> None:
         self._write_progress()

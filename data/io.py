@@ -1,0 +1,87 @@
+"""The one home of file I/O that every layer shares: atomic writes and how a run describes itself.
+
+Every artifact is written to a temporary file beside its destination and renamed over it, so a kill at
+any moment leaves either the old file or the new one, never half of one (docs/design.md, conventions).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import os
+import platform
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def replace_atomically(path: str | Path, write: Callable[[str], None]) -> None:
+    """``write(tmp)`` into a temporary file beside ``path`` (hidden, ending in ``.tmp``), then rename it
+    over ``path``. Parent folders are created."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def write_bytes(path: str | Path, data: bytes) -> None:
+    replace_atomically(path, lambda tmp: Path(tmp).write_bytes(data))
+
+
+def write_text(path: str | Path, text: str) -> None:
+    replace_atomically(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def write_json(path: str | Path, obj, indent: int | None = 2, **kwargs) -> None:
+    write_text(path, json.dumps(obj, indent=indent, **kwargs))
+
+
+def save_torch(path: str | Path, obj) -> None:
+    import torch
+
+    replace_atomically(path, lambda tmp: torch.save(obj, tmp))
+
+
+def repo_relative(path: str | Path) -> str:
+    """``path`` relative to the repository when it lies inside it (what result files record, so that
+    they read the same on every machine); otherwise the absolute path."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(REPO))
+    except ValueError:
+        return str(p)
+
+
+def git_sha() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO, capture_output=True,
+                               text=True).stdout.strip()
+        return out + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def versions() -> dict:
+    out = {"python": platform.python_version()}
+    for pkg in ("numpy", "mujoco", "gymnasium", "gymnasium-robotics", "torch", "torchvision", "pycocotools", "opencv-python-headless"):
+        try:
+            out[pkg] = importlib.metadata.version(pkg)
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def run_info(**extra) -> dict:
+    """Self-description stored with every artifact: git sha (``-dirty`` when tracked files differ) and the
+    versions of the packages the numbers depend on."""
+    return {"git_sha": git_sha(), "versions": versions(), **extra}

@@ -1,0 +1,63 @@
+"""The shared I/O home: atomic writes keep the old file on failure, result files hold repo-relative paths."""
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from data.io import REPO, repo_relative, replace_atomically, save_torch, write_bytes, write_json, write_text
+
+
+def test_a_failing_write_leaves_the_old_file_and_no_temporary(tmp_path):
+    target = tmp_path / "a.json"
+    write_json(target, {"x": 1})
+
+    def broken(tmp):
+        Path(tmp).write_text("{half")
+        raise RuntimeError("killed mid-write")
+
+    with pytest.raises(RuntimeError):
+        replace_atomically(target, broken)
+    assert json.loads(target.read_text()) == {"x": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
+
+
+def test_writers_create_folders_and_round_trip(tmp_path):
+    import torch
+
+    write_bytes(tmp_path / "d" / "b.bin", b"\x00\x01")
+    write_text(tmp_path / "d" / "t.txt", "hello")
+    save_torch(tmp_path / "e" / "w.pt", {"w": torch.arange(3)})
+    assert (tmp_path / "d" / "b.bin").read_bytes() == b"\x00\x01"
+    assert (tmp_path / "d" / "t.txt").read_text() == "hello"
+    assert torch.load(tmp_path / "e" / "w.pt", weights_only=True)["w"].tolist() == [0, 1, 2]
+
+
+def test_repo_relative_paths():
+    assert repo_relative(REPO / "artifacts" / "cpu" / "detector" / "last.pt") == "artifacts/cpu/detector/last.pt"
+    assert repo_relative("/definitely/elsewhere/x.pt") == "/definitely/elsewhere/x.pt"
+
+
+def test_committed_results_hold_no_absolute_paths_of_the_machine_that_made_them():
+    offenders = []
+    for path in (REPO / "results").rglob("*"):
+        if path.suffix in (".json", ".md", ".csv", ".txt") and path.is_file():
+            if re.search(r'"/(work|home|tmp|root|Users)/', path.read_text(errors="replace")):
+                offenders.append(str(path.relative_to(REPO)))
+    assert not offenders, f"absolute paths in {offenders}; write them with data.io.repo_relative"
+
+
+def test_progress_in_a_log_prints_one_line_per_tenth(capsys, monkeypatch):
+    import sys
+
+    from pipelines.common import progress
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
+    with progress(100, "rendering") as bar:
+        for _ in range(100):
+            bar.update(1)
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 10, lines
+    assert lines[-1].startswith("rendering: 100/100 img (100 %")
+    assert "\r" not in "".join(lines)
