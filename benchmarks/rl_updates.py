@@ -34,6 +34,22 @@ def batch(n: int, rng) -> Batch:
                  reward=-np.ones(n, np.float32), terminal=np.zeros(n, np.float32))
 
 
+class TwoCriticPasses(DDPGAgent):
+    """The baseline: the actor loss runs the critic's CNN a second time instead of reusing its embedding."""
+
+    @staticmethod
+    def _actor_loss_embedding(critic_embedding):
+        return None
+
+
+class ChannelsLast(DDPGAgent):
+    """Images handed to the CNNs in channels-last memory layout."""
+
+    def _image(self, image):
+        t = super()._image(image)
+        return t if t is None or t.dim() != 4 else t.contiguous(memory_format=torch.channels_last)
+
+
 def time_updates(agent: DDPGAgent, b: Batch, n: int) -> float:
     for _ in range(3):
         agent.update(b)
@@ -52,16 +68,14 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     b = batch(128, np.random.default_rng(0))
     variants = {
-        "baseline: eager, critic CNN run twice per update": dict(reuse_critic_embedding=False, channels_last=False),
-        "reuse the critic's image embedding (default)": dict(reuse_critic_embedding=True, channels_last=False),
-        "reuse + channels-last images": dict(reuse_critic_embedding=True, channels_last=True),
+        "baseline: eager, critic CNN run twice per update": TwoCriticPasses,
+        "reuse the critic's image embedding (DDPGAgent)": DDPGAgent,
+        "reuse + channels-last images": ChannelsLast,
     }
     rates = {}
-    for name, attrs in variants.items():
-        agent = DDPGAgent(AgentConfig(architecture="cam-active-abstr"), DDPGConfig(), 7, 2, 4, ObservationLayout(),
-                          (64, 64, 3), seed=0)
-        for k, v in attrs.items():
-            setattr(agent, k, v)
+    for name, cls in variants.items():
+        agent = cls(AgentConfig(architecture="cam-active-abstr"), DDPGConfig(), 7, 2, 4, ObservationLayout(),
+                    (64, 64, 3), seed=0)
         rates[name] = time_updates(agent, b, args.updates)
     critics = {  # (critic, hidden, batch)
         "symmetric critic, 64 wide, batch 128 (paper)": ("symmetric", 64, 128),

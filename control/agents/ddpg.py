@@ -62,9 +62,6 @@ class DDPGAgent:
         self.normalizer = Normalizer(in_dim, ddpg_cfg.norm_std_floor, ddpg_cfg.norm_clip)
         self.rng = np.random.default_rng(seed)
         self.updates = 0
-        # implementation choices compared by benchmarks/rl_updates.py (the defaults are the faster)
-        self.channels_last = False
-        self.reuse_critic_embedding = True
 
     # ------------------------------------------------------------------ features and actions
     def _features(self, obs, goal) -> torch.Tensor:
@@ -97,8 +94,7 @@ class DDPGAgent:
     def _image(self, image) -> torch.Tensor | None:
         if not self.spec.image or image is None:
             return None
-        t = torch.as_tensor(image)
-        return t.contiguous(memory_format=torch.channels_last) if self.channels_last and t.dim() == 4 else t
+        return torch.as_tensor(image)
 
     @property
     def camera_mode(self) -> str:
@@ -192,9 +188,7 @@ class DDPGAgent:
         if self.camera_mode == "random" and self.layout is not None:
             camera_fill = action[:, self.layout.camera_action[0] : self.layout.camera_action[1]]  # what was executed
         pi = self._assemble(g, c, camera_fill)
-        # the critic's image embedding is reused (detached): one CNN pass per update for both losses
-        reuse = embedding.detach() if (embedding is not None and self.reuse_critic_embedding) else None
-        actor_loss = -self.critic(c_vec, c_img, pi, embedding=reuse).mean() \
+        actor_loss = -self.critic(c_vec, c_img, pi, embedding=self._actor_loss_embedding(embedding)).mean() \
             + d.action_l2 * self._pretanh_l2(g, c)
         values = {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
                   "q_mean": float(q.detach().mean())}
@@ -211,6 +205,14 @@ class DDPGAgent:
         self._soft_update()
         self.updates += 1
         return values
+
+    @staticmethod
+    def _actor_loss_embedding(critic_embedding: torch.Tensor | None) -> torch.Tensor | None:
+        """The critic's image embedding, reused (detached) by the actor loss: one CNN pass per update for
+        both losses, and the same gradients as a second pass, since the actor loss only steps the actor
+        (a second pass would also move batch-norm running statistics twice; benchmarks/rl_updates.py
+        times both)."""
+        return None if critic_embedding is None else critic_embedding.detach()
 
     @torch.no_grad()
     def _soft_update(self) -> None:

@@ -161,3 +161,24 @@ def test_ddpg_her_learns_the_toy_goal_env(tmp_path):
     trainer = build(tmp_path, epochs=10)
     history = trainer.train()
     assert max(h["eval_success_rate"] for h in history) >= 0.9, history
+
+
+def test_reusing_the_critic_embedding_in_the_actor_loss_gives_the_same_update_as_a_second_pass():
+    """The actor loss reuses the critic's (detached) image embedding: the same actor and critic steps as
+    running the critic's CNN again, since the actor loss only steps the actor. (The second pass would also
+    move batch-norm running statistics a second time, so only one update is compared.)"""
+
+    class TwoPasses(DDPGAgent):
+        @staticmethod
+        def _actor_loss_embedding(critic_embedding):
+            return None
+
+    reused = _agent()
+    twice = TwoPasses(AgentConfig(architecture="cam-active-abstr"), DDPGConfig(), 7, 2, 4, ObservationLayout(),
+                      (64, 64, 3), seed=0)
+    twice.load_state_dict(reused.state_dict())
+    batch = _batch(16)
+    assert reused.update(batch) == pytest.approx(twice.update(batch), rel=1e-5)
+    for net in ("actor", "critic"):
+        for p, q in zip(getattr(reused, net).parameters(), getattr(twice, net).parameters()):
+            torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
