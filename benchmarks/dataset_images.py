@@ -12,7 +12,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import control.sim  # noqa: F401  (GL backend before anything else)
 from data.generate import DatasetConfig, generate
 
 

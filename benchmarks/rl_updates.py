@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-import control.sim  # noqa: F401  (GL backend first)
 from control.agents import AgentConfig, Batch, DDPGAgent, DDPGConfig, ObservationLayout, PrivilegedLayout
 
 #: a privileged vector of the distractor env's shape (3 slots)

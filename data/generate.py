@@ -21,7 +21,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from control.sim import PushWorld, WorldConfig, camera_region, sample_scene
+from control.sim import CameraRegion, PushWorld, WorldConfig, sample_scene
 from data.io import write_bytes
 from perception.boxes import xyxy_to_xywh
 
@@ -71,7 +71,7 @@ def image_rng(seed: int, index: int) -> np.random.Generator:
 def render_example(world: PushWorld, cfg: DatasetConfig, index: int) -> tuple[np.ndarray, dict]:
     """Image ``index`` and its record (scene, camera pose, cube view, annotation or None)."""
     rng = image_rng(cfg.seed, index)
-    region = camera_region(cfg.world)
+    region = CameraRegion.of(cfg.world)
     scene = sample_scene(rng, cfg.world, with_distractors=True, camera_xy=region.sample(rng))
     world.reset(scene)
     image = world.render_rgb()

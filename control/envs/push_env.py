@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from control.sim import ConfigError, PushWorld, WorldConfig, sample_scene
+from control.sim import ConfigError, WorldConfig, sample_scene
 from perception.boxes import box_centre
 from perception.camera import lift_to_plane
 from perception.detector import Detection, Detector, Frame, SimulatedDetector
@@ -116,6 +116,8 @@ class OccludedPushEnv(gym.Env):
         step_s = self.config.world.substeps * self.config.world.timestep_s
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / step_s))}
         self.detector: Detector = detector if detector is not None else SimulatedDetector()
+        from control.sim.world import PushWorld  # mujoco (and the GL backend) on first use only
+
         self.world = PushWorld(self.config.world)
         w = self.config.world
         n = w.image_size_px

@@ -1,12 +1,23 @@
-"""The MuJoCo world (scene, physics, eye, rendering, visibility). Importing this package
-chooses a headless OpenGL backend before mujoco is imported (see control.sim.gl)."""
+"""The MuJoCo world: configuration (`config`), per-episode scene sampling (`scene`), the MjSpec
+model it builds (`model`), the camera's allowed region (`camera_region`), physics, rendering and
+visibility (`world`), and the headless OpenGL backend (`gl`).
 
-from control.sim.gl import select_backend as _select_backend
+Importing this package starts nothing: the GL backend is chosen (probed in a subprocess when
+``MUJOCO_GL`` is unset) when the first module that needs ``mujoco`` is imported, i.e. when a
+`PushWorld` is first used (see control.sim.gl).
+"""
 
-_select_backend()
+from control.sim.camera_region import CameraRegion
+from control.sim.config import ConfigError, DistractorShape, WorldConfig
+from control.sim.scene import Scene, sample_scene
 
-from control.sim.config import ConfigError, DistractorShape, WorldConfig  # noqa: E402
-from control.sim.sampling import Scene, camera_region, sample_scene  # noqa: E402
-from control.sim.world import CubeView, PushWorld  # noqa: E402
+__all__ = ["CameraRegion", "ConfigError", "CubeView", "DistractorShape", "PushWorld", "Scene", "WorldConfig", "sample_scene"]
 
-__all__ = ["ConfigError", "CubeView", "DistractorShape", "PushWorld", "Scene", "WorldConfig", "camera_region", "sample_scene"]
+
+def __getattr__(name: str):
+    # PushWorld and CubeView need mujoco, and so a GL backend: import them on first use only.
+    if name in ("PushWorld", "CubeView"):
+        from control.sim import world
+
+        return getattr(world, name)
+    raise AttributeError(f"module 'control.sim' has no attribute {name!r}")

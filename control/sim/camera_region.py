@@ -19,6 +19,11 @@ class CameraRegion:
     max_travel_m: float
     max_approach_m: float
 
+    @classmethod
+    def of(cls, cfg) -> "CameraRegion":
+        """The region of a ``WorldConfig``."""
+        return cls(cfg.camera_start_xy, cfg.region_center_xy_m, cfg.camera_max_travel_m, cfg.camera_max_approach_m)
+
     @property
     def min_centre_distance_m(self) -> float:
         s, c = np.asarray(self.start_xy), np.asarray(self.centre_xy)

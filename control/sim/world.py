@@ -7,12 +7,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import mujoco
+from control.sim.gl import select_backend
+
+select_backend()  # before the first import of mujoco, which reads MUJOCO_GL once
+
+import mujoco  # noqa: E402
 import numpy as np
 
 from control.sim.config import WorldConfig
-from control.sim.sampling import Scene, camera_region
-from control.sim.scene import GRIPPER_QUAT, MARKER_GROUP, PARKED_POS, build_model, gripper_body_pos_for_grip
+from control.sim.camera_region import CameraRegion
+from control.sim.scene import Scene
+from control.sim.model import GRIPPER_QUAT, MARKER_GROUP, PARKED_POS, build_model, gripper_body_pos_for_grip
 from perception.boxes import mask_to_box_xyxy
 from perception.camera import CameraPose, Intrinsics, pixel_centres, pixel_rays_camera, project
 
@@ -43,7 +48,7 @@ class PushWorld:
         self.cfg = cfg or WorldConfig()
         self.model, self.ids = build_model(self.cfg)
         self.data = mujoco.MjData(self.model)
-        self.region = camera_region(self.cfg)
+        self.region = CameraRegion.of(self.cfg)
         self.intrinsics = Intrinsics.from_fovy(self.cfg.camera_fovy_deg, self.cfg.image_size_px, self.cfg.image_size_px)
         # Visibility rays: the geom groups policy images show (markers excluded).
         self._ray_groups = np.ones(6, dtype=np.uint8)

@@ -1,10 +1,10 @@
 import numpy as np
 
-from control.sim import WorldConfig, camera_region
+from control.sim import CameraRegion, WorldConfig
 
 
 def test_projection_is_identity_inside_and_lands_inside_outside(rng):
-    region = camera_region(WorldConfig())
+    region = CameraRegion.of(WorldConfig())
     start = np.asarray(region.start_xy)
     for _ in range(2000):
         q = start + rng.uniform(-0.5, 0.5, 2)
@@ -15,7 +15,7 @@ def test_projection_is_identity_inside_and_lands_inside_outside(rng):
 
 
 def test_projection_is_the_nearest_allowed_point(rng):
-    region = camera_region(WorldConfig())
+    region = CameraRegion.of(WorldConfig())
     start = np.asarray(region.start_xy)
     # brute force: a fine grid of allowed points
     g = np.linspace(-0.2, 0.2, 401)
@@ -30,7 +30,7 @@ def test_projection_is_the_nearest_allowed_point(rng):
 
 def test_region_rules_match_task_spec():
     cfg = WorldConfig()
-    region = camera_region(cfg)
+    region = CameraRegion.of(cfg)
     start, centre = np.asarray(cfg.camera_start_xy), np.asarray(cfg.region_center_xy_m)
     towards = (centre - start) / np.linalg.norm(centre - start)
     assert region.contains(start + 0.099 * towards)
@@ -41,7 +41,7 @@ def test_region_rules_match_task_spec():
 
 
 def test_uniform_sample_stays_in_region(rng):
-    region = camera_region(WorldConfig())
+    region = CameraRegion.of(WorldConfig())
     pts = np.array([region.sample(rng) for _ in range(500)])
     assert all(region.contains(p) for p in pts)
     # it covers the region: both sides of the start in the direction across the region

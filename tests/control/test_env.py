@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 import control.envs  # noqa: F401  (registers the ids)
 from control.envs import OBSERVATION_FIELDS, OccludedPushEnv
-from control.sim import ConfigError, Scene, camera_region
+from control.sim import CameraRegion, ConfigError, Scene
 from perception.detector import MISS, Detection
 
 
@@ -150,7 +150,7 @@ def test_time_out_is_truncation(env):
 
 
 def test_camera_never_leaves_its_allowed_region(env):
-    region = camera_region(env.config.world)
+    region = CameraRegion.of(env.config.world)
     rng = np.random.default_rng(2)
     env.reset(seed=2)
     for i in range(300):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from control.sim import ConfigError, PushWorld, Scene, WorldConfig, sample_scene
-from control.sim.scene import MARKER_GROUP
+from control.sim.model import MARKER_GROUP
 
 
 def _scene(cfg, cube, gripper, goal=None, camera=None, distractors=()):

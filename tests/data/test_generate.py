@@ -73,9 +73,9 @@ def test_coco_files_load_with_pycocotools_and_record_their_provenance(dataset):
 
 
 def test_random_cameras_cover_the_allowed_region(dataset):
-    from control.sim import WorldConfig, camera_region
+    from control.sim import CameraRegion, WorldConfig
 
-    region = camera_region(WorldConfig())
+    region = CameraRegion.of(WorldConfig())
     cams = np.array([r["camera_position"][:2] for r in load_records(dataset, range(CFG.n_images))])
     assert all(region.contains(c, tol=1e-6) for c in cams)
     assert len({tuple(np.round(c, 4)) for c in cams}) == CFG.n_images
