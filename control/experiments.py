@@ -52,7 +52,7 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     "cam-active-full": ("cam-active-full", _chain(True)),
     "cam-random": ("cam-random", _chain(False)),
     "cam-active-abstr-vis": ("cam-active-abstr", _chain(True, {"visibility_reward": 0.25})),
-    # ours: pretraining with a randomly moving eye instead of a still one (see README, camera switch)
+    # ours: pretraining with a randomly moving camera instead of a still one (see README, camera switch)
     "cam-active-abstr-randpre": ("cam-active-abstr", (
         Stage("random-nodistr", "control.envs:OccludedPush-v0", camera_override="random"),
         Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True),
@@ -83,7 +83,7 @@ class RLPreset:
 ORIGINAL_DDPG = DDPGConfig()  # lr 1e-3, batch 128, gamma 0.98, tau 0.05, action L2 1, eps 0.2, noise 0.01
 TUNED_DDPG = DDPGConfig(random_eps=0.3, noise_std=0.2)
 #: The image agents' learner at the cpu preset: a privileged critic (no CNN in it), 256 wide, batch 256,
-#: the hand exploring with N(0, 0.2), the eye with the original's N(0, 0.01) (README, "the learner").
+#: the hand exploring with N(0, 0.2), the camera with the original's N(0, 0.01) (README, "the learner").
 CPU_AGENT = AgentConfig(critic="privileged", hidden=256)
 CPU_DDPG = replace(TUNED_DDPG, batch_size=256, camera_noise_std=0.01)
 STATE_AGENT = AgentConfig(architecture="state", hidden=256, n_layers=3)

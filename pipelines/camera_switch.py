@@ -4,7 +4,7 @@
 
 Runs the same deterministic no-distractor episodes (seeds 10,000 + i, the training runs' evaluation
 scenes) with the checkpoint's camera (1) held still, as it was trained, (2) moved by its own camera head,
-(3) moved uniformly at random, and prints success, visible fraction, detection rate and how far the eye
+(3) moved uniformly at random, and prints success, visible fraction, detection rate and how far the camera
 ended from its start. The simulated detector of the paper is in the loop.
 """
 
@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
             env.close()
             mean = lambda k: np.mean([e[k] for e in episodes])
             print(f"  {label:22s} success {mean('success'):.2f}  visible {mean('visible_fraction'):.2f}  "
-                  f"detected {mean('detection_rate'):.2f}  eye moved {100 * np.mean(moved):.1f} cm "
+                  f"detected {mean('detection_rate'):.2f}  camera moved {100 * np.mean(moved):.1f} cm "
                   f"(max {100 * np.max(moved):.1f})", flush=True)
     return 0
 

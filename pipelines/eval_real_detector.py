@@ -154,7 +154,7 @@ def _frame(base, obs, detection: Detection | None, cam_path: list, step: int, in
     over = np.ascontiguousarray(base.world.render_overview(h, int(h * 4 / 3)))
     uv = base.world.project_to_overview(np.array(cam_path), h, int(h * 4 / 3))
     if np.all(np.isfinite(uv[0])):
-        cv2.circle(over, tuple(uv[0].round().astype(int)), 4, (255, 60, 60), -1)  # where the eye started
+        cv2.circle(over, tuple(uv[0].round().astype(int)), 4, (255, 60, 60), -1)  # where the camera started
     for a, b in zip(uv[:-1], uv[1:]):
         n = float(np.linalg.norm(b - a)) if np.all(np.isfinite(a)) and np.all(np.isfinite(b)) else 0.0
         if n > 0.5:  # one arrow per step, heads ~6 px whatever the step's length

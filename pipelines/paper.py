@@ -21,7 +21,7 @@ import numpy as np
 from data.io import save_torch, write_bytes, write_text
 from pipelines.common import PRESETS, artifacts_dir
 
-#: docs/spec.md "Variants to run" (+ the no-pretraining active run of Fig. 2a, + ours: moving-eye pretraining).
+#: docs/spec.md "Variants to run" (+ the no-pretraining active run of Fig. 2a, + ours: moving-camera pretraining).
 GRID = ("cam-static", "cam-static-absolute", "cam-static-image", "cam-active-abstr", "cam-active-full", "cam-random",
         "cam-active-abstr-vis", "cam-active-abstr-scratch", "cam-active-abstr-nopretrain", "cam-active-abstr-randpre")
 TABLE1 = ("cam-active-abstr", "cam-active-abstr-vis", "cam-active-full", "cam-random", "cam-static")
@@ -35,7 +35,7 @@ FIG2 = {
         ("static, image only", "cam-static-image", ("static-nodistr",)),
         ("active + abstr", "cam-active-abstr-nopretrain", ("active-nodistr",)),
         ("active + abstr, pretrained static", "cam-active-abstr", ("static-nodistr", "active-nodistr")),
-        ("active + abstr, pretrained moving eye (ours)", "cam-active-abstr-randpre", ("random-nodistr", "active-nodistr")),
+        ("active + abstr, pretrained moving camera (ours)", "cam-active-abstr-randpre", ("random-nodistr", "active-nodistr")),
     ),
     "distractors": (
         ("active + abstr", "cam-active-abstr", ("distractors",)),
@@ -44,7 +44,7 @@ FIG2 = {
         ("random camera", "cam-random", ("distractors",)),
         ("static", "cam-static", ("distractors",)),
         ("active + abstr, from scratch", "cam-active-abstr-scratch", ("distractors",)),
-        ("active + abstr, pretrained moving eye (ours)", "cam-active-abstr-randpre", ("distractors",)),
+        ("active + abstr, pretrained moving camera (ours)", "cam-active-abstr-randpre", ("distractors",)),
     ),
 }
 

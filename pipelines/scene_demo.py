@@ -1,5 +1,5 @@
 """Pictures and numbers of the world at its start camera: a contact sheet of sample scenes
-(the 64x64 policy view with the amodal box and v, next to an overview showing the eye, the
+(the 64x64 policy view with the amodal box and v, next to an overview showing the camera, the
 cube, the goal and the distractors) and occlusion / lifting statistics over many starts.
 
     python -m pipelines.scene_demo --out docs/scenes.png --stats results/scene_stats.json

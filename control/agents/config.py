@@ -74,9 +74,9 @@ class AgentConfig:
     """None: the architecture decides; 'zero': camera action forced to zero (the curriculum's
     static-camera pretraining of an active agent); 'random': the executed camera action is uniform
     random while the (unused) camera head is held near zero by the action L2 (ours: pretraining that
-    shows the hand and the critic a moving eye, and hands over a camera head that keeps still).
+    shows the hand and the critic a moving camera, and hands over a camera head that keeps still).
     With 'zero' the camera head's output is zeroed inside the actor and exploration is added after
-    it, as in the original: random exploration steps do move the eye, so the critic learns what
+    it, as in the original: random exploration steps do move the camera, so the critic learns what
     camera actions do, and the action L2 keeps the unused head near zero for the switch."""
 
     def __post_init__(self) -> None:
@@ -120,7 +120,7 @@ class DDPGConfig:
     """Gaussian exploration noise on the policy's action (original: 0.01; baselines 0.2)."""
     camera_noise_std: float | None = None
     """The Gaussian noise of the camera part of the action; None: noise_std. A small value keeps the
-    eye from a random walk on every step while the hand explores with more noise."""
+    camera from a random walk on every step while the hand explores with more noise."""
     norm_std_floor: float = 0.1
     norm_clip: float = 5.0
 

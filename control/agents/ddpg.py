@@ -119,7 +119,7 @@ class DDPGAgent:
 
     def _pretanh_l2(self, grip_pre, cam_pre) -> torch.Tensor:
         """On every head the actor has: an unused camera head (static or random pretraining) is held
-        near zero, so that it keeps the eye still when the curriculum hands the camera over."""
+        near zero, so that it keeps the camera still when the curriculum hands the camera over."""
         sq = [grip_pre.pow(2)] + ([cam_pre.pow(2)] if cam_pre is not None else [])
         return torch.cat(sq, dim=-1).mean()
 
@@ -145,9 +145,9 @@ class DDPGAgent:
             a = np.clip(a + self._noise_scale(a.shape[1]) * self.rng.normal(size=a.shape), -1, 1)
             rand = self.rng.uniform(size=len(a)) < self.ddpg.random_eps
             a[rand] = self.rng.uniform(-1, 1, size=(int(rand.sum()), a.shape[1]))
-            # A static-camera architecture never moves its eye. Static-camera pretraining of an active
+            # A static-camera architecture never moves its camera. Static-camera pretraining of an active
             # agent (camera_override='zero') zeroes the camera inside the actor and explores after
-            # that, as the original did: exploration moves the eye and the critic learns camera actions.
+            # that, as the original did: exploration moves the camera and the critic learns camera actions.
             if self.spec.camera == "zero" and self.layout is not None:
                 a[:, self.layout.camera_action[0] : self.layout.camera_action[1]] = 0.0
         return a

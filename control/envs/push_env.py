@@ -1,6 +1,6 @@
-"""The gymnasium goal env of the paper: push the cube to the goal while moving the eye.
+"""The gymnasium goal env of the paper: push the cube to the goal while moving the camera.
 
-Data flow of one step: action -> PushWorld.step (hand and eye) -> render the 64x64 eye
+Data flow of one step: action -> PushWorld.step (hand and camera) -> render the 64x64 camera
 image -> the injected detector sees it -> the box centre is lifted to the table plane ->
 the estimate ô of the cube xy enters the observation. ``achieved_goal`` is the TRUE cube
 xy; object-centric features (h - ô, g - ô) are the agent's business (docs/design.md).

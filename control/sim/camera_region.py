@@ -1,4 +1,4 @@
-"""Where the eye may go (docs/spec.md "Camera"): within ``max_travel`` of its start xy, and never
+"""Where the camera may go (docs/spec.md "Camera"): within ``max_travel`` of its start xy, and never
 more than ``max_approach`` closer to the region centre than the start (the original rule).
 
 Ours: a move that would leave the region is projected onto it (the exact Euclidean

@@ -9,7 +9,7 @@ the ``gymnasium-robotics`` package (MIT licence); this module only edits the spe
   pose *is* the gripper-link pose (the assets' weld relies on qpos0 and their mocap has
   visible helper geoms, both dropped);
 - a table, a 6 cm cube on a free joint, three distractor slots (mocap bodies), the movable
-  camera ``eye``, an ``overview`` camera, and markers for the goal and the camera that live
+  camera ``camera`` (a mocap body), an ``overview`` camera, and markers for the goal and the camera that live
   in geom group ``MARKER_GROUP`` which policy images and visibility rays never see.
 
 Per-episode changes (positions, colours, presence) are writes into ``MjData``/``MjModel``
@@ -82,8 +82,8 @@ class SceneIds:
     gripper_mocap: int
     gripper_body: int
     goal_mocap: int
-    eye_mocap: int
-    eye_camera: int
+    camera_mocap: int
+    policy_camera: int
     overview_camera: int
     distractor_mocap: tuple[int, ...]
     distractor_geom: tuple[int, ...]
@@ -206,14 +206,14 @@ def build_spec(cfg: WorldConfig) -> mujoco.MjSpec:
     goal = world.add_body(name="goal_marker", mocap=True, pos=list(PARKED_POS))
     goal.add_geom(name="goal_marker", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.02, 0.002, 0],
                   rgba=[0.1, 0.9, 0.1, 0.8], contype=0, conaffinity=0, group=MARKER_GROUP)
-    # The eye: a mocap body carrying the camera and its marker, so moving the camera is a
+    # The camera: a mocap body carrying the camera and its marker, so moving the camera is a
     # write to data.mocap_pos (the model stays untouched and pickles as compiled).
     quat = camera_quat(cfg.camera_pitch_deg, cfg.camera_azimuth_deg)
-    eye = world.add_body(name="eye", mocap=True, pos=[*cfg.camera_start_xy, cfg.camera_z], quat=quat)
-    eye.add_camera(name="eye", pos=[0, 0, 0], fovy=cfg.camera_fovy_deg)
-    eye.add_geom(name="eye_marker", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.018, 0.018, 0.025],
+    rig = world.add_body(name="camera", mocap=True, pos=[*cfg.camera_start_xy, cfg.camera_z], quat=quat)
+    rig.add_camera(name="camera", pos=[0, 0, 0], fovy=cfg.camera_fovy_deg)
+    rig.add_geom(name="camera_marker", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.018, 0.018, 0.025],
                  pos=[0, 0, 0.03], rgba=[0.1, 0.1, 0.1, 1.0], contype=0, conaffinity=0, group=MARKER_GROUP)
-    eye.add_geom(name="eye_marker_lens", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.012, 0.006, 0],
+    rig.add_geom(name="camera_marker_lens", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.012, 0.006, 0],
                  pos=[0, 0, 0.0], rgba=[0.95, 0.85, 0.1, 1.0], contype=0, conaffinity=0, group=MARKER_GROUP)
 
     # --- overview camera ---
@@ -246,8 +246,8 @@ def build_model(cfg: WorldConfig) -> tuple[mujoco.MjModel, SceneIds]:
         gripper_mocap=int(model.body_mocapid[body("robot0:mocap")]),
         gripper_body=body("robot0:gripper_link"),
         goal_mocap=int(model.body_mocapid[body("goal_marker")]),
-        eye_mocap=int(model.body_mocapid[body("eye")]),
-        eye_camera=camera("eye"),
+        camera_mocap=int(model.body_mocapid[body("camera")]),
+        policy_camera=camera("camera"),
         overview_camera=camera("overview"),
         distractor_mocap=tuple(int(model.body_mocapid[body(f"distractor_{d.name}")]) for d in cfg.distractors),
         distractor_geom=tuple(geom(f"distractor_{d.name}") for d in cfg.distractors),

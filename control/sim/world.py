@@ -1,4 +1,4 @@
-"""The pushing world: physics, the movable eye, rendering and what the eye sees of the cube.
+"""The pushing world: physics, the movable camera, rendering and what the camera sees of the cube.
 
 ``PushWorld`` knows nothing about rewards, detectors or gymnasium; the env wraps it.
 """
@@ -27,7 +27,7 @@ _CUBE_PARKING_XY = (3.0, 3.0)
 
 @dataclass(frozen=True)
 class CubeView:
-    """What the eye sees of the cube at the policy resolution (docs/spec.md "Perception").
+    """What the camera sees of the cube at the policy resolution (docs/spec.md "Perception").
 
     ``amodal_*``: the cube alone (its silhouette inside the image); ``modal_*``: the cube as
     seen through everything else. v = modal / amodal pixels (0 when out of view)."""
@@ -40,7 +40,7 @@ class CubeView:
 
 
 class PushWorld:
-    """MuJoCo world of docs/spec.md: Fetch arm, table, cube, goal, three distractor slots, eye.
+    """MuJoCo world of docs/spec.md: Fetch arm, table, cube, goal, three distractor slots, camera.
 
     The model is compiled once; ``reset(scene)`` writes the episode's layout into MjData."""
 
@@ -84,7 +84,7 @@ class PushWorld:
 
     def reset(self, scene: Scene) -> None:
         """Lay out ``scene``: arm from its home pose to the gripper start (cube parked out of
-        the way while it moves), then cube, goal, distractors and eye. Deterministic."""
+        the way while it moves), then cube, goal, distractors and camera. Deterministic."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         d.qpos[self.ids.arm_qpos] = self._home_qpos
@@ -109,11 +109,11 @@ class PushWorld:
         self.scene = scene
 
     def _set_camera_xy(self, xy: np.ndarray) -> None:
-        self.data.mocap_pos[self.ids.eye_mocap] = (xy[0], xy[1], self.cfg.camera_z)
+        self.data.mocap_pos[self.ids.camera_mocap] = (xy[0], xy[1], self.cfg.camera_z)
 
     def step(self, gripper_delta_m: np.ndarray, camera_delta_m: np.ndarray) -> None:
         """Command the grip point to its current xy + delta (clipped to the workspace) and the
-        eye to its xy + delta (projected onto its allowed region), then integrate one env step."""
+        camera to its xy + delta (projected onto its allowed region), then integrate one env step."""
         target = np.clip(self.gripper_xy + gripper_delta_m, self.cfg.workspace_low, self.cfg.workspace_high)
         self._set_gripper_target(target)
         self._set_camera_xy(self.region.project(self.camera_xy + camera_delta_m))
@@ -147,10 +147,10 @@ class PushWorld:
 
     @property
     def camera_xy(self) -> np.ndarray:
-        return self.data.mocap_pos[self.ids.eye_mocap][:2].copy()
+        return self.data.mocap_pos[self.ids.camera_mocap][:2].copy()
 
     def camera_pose(self) -> CameraPose:
-        cam = self.ids.eye_camera
+        cam = self.ids.policy_camera
         return CameraPose(position=self.data.cam_xpos[cam].copy(), rotation=self.data.cam_xmat[cam].reshape(3, 3).copy())
 
     # ------------------------------------------------------------------ rendering
@@ -161,19 +161,19 @@ class PushWorld:
         return self._renderers[key]
 
     def render_rgb(self, size: int | None = None) -> np.ndarray:
-        """Policy view from the eye: uint8 (H, W, 3), rows top to bottom, markers hidden."""
+        """Policy view from the camera: uint8 (H, W, 3), rows top to bottom, markers hidden."""
         n = size or self.cfg.image_size_px
         r = self._renderer(n, n)
-        r.update_scene(self.data, camera=self.ids.eye_camera, scene_option=self._policy_option)
+        r.update_scene(self.data, camera=self.ids.policy_camera, scene_option=self._policy_option)
         return r.render()
 
     def render_segmentation(self, size: int | None = None) -> np.ndarray:
-        """(H, W) int32 geom id seen at each pixel from the eye (-1: none / not a geom)."""
+        """(H, W) int32 geom id seen at each pixel from the camera (-1: none / not a geom)."""
         n = size or self.cfg.image_size_px
         r = self._renderer(n, n)
         r.enable_segmentation_rendering()
         try:
-            r.update_scene(self.data, camera=self.ids.eye_camera, scene_option=self._policy_option)
+            r.update_scene(self.data, camera=self.ids.policy_camera, scene_option=self._policy_option)
             seg = r.render()
         finally:
             r.disable_segmentation_rendering()
@@ -182,7 +182,7 @@ class PushWorld:
         return ids
 
     def render_overview(self, height: int = 240, width: int = 320) -> np.ndarray:
-        """A larger view of the table showing the eye and the goal markers."""
+        """A larger view of the table showing the camera and the goal markers."""
         r = self._renderer(height, width)
         r.update_scene(self.data, camera=self.ids.overview_camera, scene_option=self._overview_option)
         return r.render()
@@ -194,7 +194,7 @@ class PushWorld:
         intr = Intrinsics.from_fovy(float(self.model.cam_fovy[cam]), width, height)
         return project(np.asarray(points_world, dtype=float).reshape(-1, 3), pose, intr)
 
-    # ------------------------------------------------------------------ what the eye sees
+    # ------------------------------------------------------------------ what the camera sees
     def cube_amodal_mask(self, pose: CameraPose | None = None) -> np.ndarray:
         """Pixels whose centre ray meets the cube, ignoring everything else (exact, by ray-box
         intersection in the cube's frame: the cube's silhouette inside the image)."""
@@ -213,7 +213,7 @@ class PushWorld:
         return (tmax >= np.maximum(tmin, 0.0)).reshape(n, n)
 
     def cube_view(self) -> CubeView:
-        """Visible fraction and boxes of the cube from the eye, by casting the amodal pixels'
+        """Visible fraction and boxes of the cube from the camera, by casting the amodal pixels'
         rays into the scene (``mj_multiRay``): a pixel is modal when its first hit is the cube.
         Agrees with the segmentation render (tests/control/test_world.py) at a fraction of
         the cost of a second render."""

@@ -1,5 +1,5 @@
 """Lifting the amodal-box centre of a fully visible cube to the table-parallel plane lands
-near the truth (paper Sec. 3): the camera model of perception/ matches MuJoCo's eye."""
+near the truth (paper Sec. 3): the camera model of perception/ matches MuJoCo's camera."""
 
 import numpy as np
 

@@ -73,11 +73,11 @@ def test_amodal_mask_matches_render_of_unoccluded_cube(world):
 def test_visibility_is_a_fraction_and_drops_behind_a_distractor(world):
     cfg = world.cfg
     cube = np.array(cfg.region_center_xy_m)
-    gripper = cube + [0.15, 0.10]  # behind the cube as seen from the eye
+    gripper = cube + [0.15, 0.10]  # behind the cube as seen from the camera
     world.reset(_scene(cfg, cube, gripper))
     clear = world.cube_view()
     assert clear.visible_fraction == 1.0
-    # the box distractor halfway between the eye and the cube
+    # the box distractor halfway between the camera and the cube
     between = (np.asarray(cfg.camera_start_xy) + cube) / 2
     world.reset(_scene(cfg, cube, gripper, distractors={0: between}))
     blocked = world.cube_view()
@@ -105,7 +105,7 @@ def test_absent_distractor_vanishes_from_rgb_segmentation_and_visibility(world, 
 
 def test_markers_never_appear_in_policy_images(world, rng):
     marker_geoms = [g for g in range(world.model.ngeom) if world.model.geom_group[g] == MARKER_GROUP]
-    assert len(marker_geoms) >= 2  # goal and eye markers
+    assert len(marker_geoms) >= 2  # goal and camera markers
     for _ in range(5):
         world.reset(sample_scene(rng, world.cfg, True))
         assert not np.isin(marker_geoms, world.render_segmentation()).any()

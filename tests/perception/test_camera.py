@@ -35,7 +35,7 @@ def test_point_behind_camera_projects_to_nan():
 def test_project_then_lift_round_trips_within_1mm(rng):
     intr = Intrinsics.from_fovy(55.0, 64, 64)
     for _ in range(50):
-        # random oblique camera like the eye: pitch 20-60 deg, any azimuth
+        # random oblique camera like the env's: pitch 20-60 deg, any azimuth
         p, a = math.radians(rng.uniform(20, 60)), math.radians(rng.uniform(0, 360))
         fwd = np.array([math.cos(p) * math.cos(a), math.cos(p) * math.sin(a), -math.sin(p)])
         right = np.cross(fwd, [0, 0, 1.0]); right /= np.linalg.norm(right)

@@ -68,12 +68,12 @@ def test_camera_policies_static_random_and_override():
     rand = _agent("cam-random").act(obs, goal, img, explore=False)
     assert rand[:, 2:].std() > 0.4  # uniform in [-1, 1]: std 0.577
     zero = _agent("cam-active-abstr", camera_override="zero")
-    assert np.all(zero.act(obs, goal, img, explore=False)[:, 2:] == 0)  # the eye is still when acting
+    assert np.all(zero.act(obs, goal, img, explore=False)[:, 2:] == 0)  # the camera is still when acting
 
 
 def test_static_pretraining_explores_the_camera_as_the_original():
     """camera_override='zero' zeroes the camera inside the actor; exploration comes after, so the
-    random steps move the eye (the critic learns camera actions) and the rest carry only noise."""
+    random steps move the camera (the critic learns camera actions) and the rest carry only noise."""
     obs, goal, img = _inputs(2000)
     agent = _agent("cam-active-abstr", camera_override="zero")
     cam = agent.act(obs, goal, img, explore=True)[:, 2:]
@@ -82,12 +82,12 @@ def test_static_pretraining_explores_the_camera_as_the_original():
     assert cam[moved].std() > 0.4  # uniform in [-1, 1]
     assert np.abs(cam[~moved]).max() <= 5 * agent.ddpg.noise_std  # elsewhere zero + N(0, noise_std)
     static = _agent("cam-static").act(obs, goal, img, explore=True)
-    assert np.all(static[:, 2:] == 0)  # a static architecture's eye never moves
+    assert np.all(static[:, 2:] == 0)  # a static architecture's camera never moves
 
 
 @pytest.mark.parametrize("arch", ["cam-active-abstr", "cam-active-full", "cam-static", "state"])
 def test_untrained_actor_outputs_near_zero_actions(arch):
-    """Output layers uniform in +-3e-3 (the original): no drift of the eye before training."""
+    """Output layers uniform in +-3e-3 (the original): no drift of the camera before training."""
     agent = _agent(arch)
     obs, goal, img = _inputs(64)
     a = agent.act(obs * 3, goal * 3, None if arch == "state" else img, explore=False)
@@ -128,7 +128,7 @@ def test_camera_xy_in_the_features_is_a_setting():
     np.testing.assert_array_equal(without.act(o, goal, img, False), without.act(moved, goal, img, False))
 
 
-def test_random_camera_override_moves_the_eye_at_random_and_holds_the_head_near_zero():
+def test_random_camera_override_moves_the_camera_at_random_and_holds_the_head_near_zero():
     obs, goal, img = _inputs(200)
     agent = _agent("cam-active-abstr", camera_override="random")
     a = agent.act(obs, goal, img, explore=False)
@@ -137,7 +137,7 @@ def test_random_camera_override_moves_the_eye_at_random_and_holds_the_head_near_
     assert float(agent._pretanh_l2(grip, cam)) == pytest.approx(2.0)  # the unused head is penalised
     learned = _agent("cam-active-abstr")
     assert float(learned._pretanh_l2(grip, cam)) == pytest.approx(2.0)
-    # the unused head of static pretraining is held near zero too (it keeps the eye still at the switch)
+    # the unused head of static pretraining is held near zero too (it keeps the camera still at the switch)
     assert float(_agent("cam-active-abstr", camera_override="zero")._pretanh_l2(grip, cam)) == pytest.approx(2.0)
     with pytest.raises(AgentConfigError, match="camera_override"):
         AgentConfig(camera_override="wiggle")
