@@ -13,14 +13,20 @@ RESUME ?=
 VARIANTS ?= $(VARIANT)
 SEEDS  ?= $(SEED)
 
-.PHONY: setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-rl clean
+.PHONY: lock setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-rl clean
 
-$(STAMP): pyproject.toml scripts/setup.sh
+$(STAMP): pyproject.toml scripts/setup.sh constraints.txt
 	bash scripts/setup.sh
 
 ## setup: Debian GL packages (if missing, as root), .venv, project + test extras, render self-test
 setup:
 	bash scripts/setup.sh
+
+## lock: rewrite constraints.txt with the exact versions installed in .venv (after changing dependencies)
+lock: $(STAMP)
+	{ sed -n 1,2p constraints.txt; $(PY) -m pip freeze --exclude-editable | grep -v -i "^pyflakes=="; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt
+	@echo "constraints.txt: $$(grep -vc '^#' constraints.txt) pinned packages; commit it"
 
 ## test: the fast test suite (a minute or two on 2 cores)
 test: $(STAMP)

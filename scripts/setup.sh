@@ -3,7 +3,9 @@
 #   1. Debian packages for headless rendering (EGL via Mesa; OSMesa as fallback) if missing
 #   2. .venv with torch/torchvision and the project with its test extras
 #   3. a self-test that renders one frame
+# Every package is installed at the exact version pinned in constraints.txt (refresh it with `make lock`).
 # Overrides: PYTHON=python3.11  VENV=.venv  TORCH_SPEC="torch==2.14.1 torchvision==0.29.1"
+#            CONSTRAINTS=constraints.txt (CONSTRAINTS= installs the newest allowed by pyproject.toml)
 #            MUJOCO_GL=egl|osmesa (otherwise chosen automatically)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -12,6 +14,7 @@ PYTHON=${PYTHON:-python3}
 VENV=${VENV:-.venv}
 # This machine's pip installs these two from local disk; elsewhere they come from PyPI.
 TORCH_SPEC=${TORCH_SPEC:-"torch==2.14.1 torchvision==0.29.1"}
+CONSTRAINTS=${CONSTRAINTS-constraints.txt}
 GL_PACKAGES="libegl1 libegl-mesa0 libopengl0 libgl1-mesa-dri libosmesa6"
 
 say() { printf '[setup] %s\n' "$*"; }
@@ -54,12 +57,18 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PYTHON" -m venv "$VENV"
 fi
 PIP="$VENV/bin/python -m pip"
+PIN=()
+if [ -n "$CONSTRAINTS" ]; then
+  [ -f "$CONSTRAINTS" ] || { say "ERROR: constraints file $CONSTRAINTS not found (CONSTRAINTS= to install unpinned)"; exit 1; }
+  PIN=(-c "$CONSTRAINTS")
+  say "pinned versions from $CONSTRAINTS"
+fi
 say "installing $TORCH_SPEC (a few minutes the first time)"
 # shellcheck disable=SC2086
-$PIP install -q $TORCH_SPEC 2>&1 | grep -v "^WARNING: Location" || true
+$PIP install -q "${PIN[@]}" $TORCH_SPEC 2>&1 | grep -v "^WARNING: Location" || true
 $VENV/bin/python -c "import torch, torchvision" || { say "ERROR: torch/torchvision did not install; set TORCH_SPEC"; exit 1; }
 say "installing the project with its test extras"
-$PIP install -q -e ".[test]" 2>&1 | grep -v "^WARNING: Location" || true
+$PIP install -q "${PIN[@]}" -e ".[test]" 2>&1 | grep -v "^WARNING: Location" || true
 $VENV/bin/python -c "import control, perception, mujoco, gymnasium, cv2, pycocotools" \
   || { say "ERROR: the project's dependencies did not install (see pip's output above)"; exit 1; }
 
