@@ -51,6 +51,21 @@ def save_torch(path: str | Path, obj) -> None:
     replace_atomically(path, lambda tmp: torch.save(obj, tmp))
 
 
+def link_or_copy(src: str | Path, dst: str | Path) -> None:
+    """``dst`` becomes what ``src`` holds now, atomically: a hard link where the file system has them (no
+    bytes written; ``src`` must only ever be replaced by rename, as every write here does), else a copy."""
+    import shutil
+
+    def write(tmp: str) -> None:
+        os.remove(tmp)
+        try:
+            os.link(src, tmp)
+        except OSError:
+            shutil.copyfile(src, tmp)
+
+    replace_atomically(dst, write)
+
+
 def repo_relative(path: str | Path) -> str:
     """``path`` relative to the repository when it lies inside it (what result files record, so that
     they read the same on every machine); otherwise the absolute path."""

@@ -150,15 +150,29 @@ class EpisodeReplay:
         )
 
     # ------------------------------------------------------------------ persistence
-    def state(self) -> dict[str, np.ndarray]:
-        s = {"obs": self.obs, "ag": self.ag, "goal": self.goal, "action": self.action, "length": self.length,
-             "counters": np.array([self.n_episodes, self.next, self.total_episodes])}
+    def slot_arrays(self) -> dict[str, np.ndarray]:
+        """Every array indexed by slot (episode) first: what a saved replay holds besides its counters."""
+        s = {"obs": self.obs, "ag": self.ag, "goal": self.goal, "action": self.action, "length": self.length}
         s.update({f"info_{k}": v for k, v in self.info.items()})
         if self.image is not None:
             s["image"] = self.image
         if self.privileged is not None:
             s["privileged"] = self.privileged
         return s
+
+    @property
+    def counters(self) -> tuple[int, int, int]:
+        """(episodes stored, ring-buffer position of the next one, episodes added ever)."""
+        return self.n_episodes, self.next, self.total_episodes
+
+    def clear(self) -> None:
+        """Empty, as constructed."""
+        for a in self.slot_arrays().values():
+            a[...] = 0
+        self.n_episodes = self.next = self.total_episodes = 0
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {**self.slot_arrays(), "counters": np.array(self.counters)}
 
     def load_state(self, s: dict[str, np.ndarray]) -> None:
         names = ("obs", "ag", "goal", "action", "length") + (("privileged",) if self.privileged is not None else ())

@@ -3,6 +3,11 @@ vectorised envs -> store them in HER replay -> gradient steps), a deterministic 
 epoch, CSV + TensorBoard logs against env steps and wall-clock, and an atomic checkpoint each
 epoch from which a killed run resumes.
 
+A run folder holds checkpoint.pt (the latest epoch), checkpoint.prev.pt (the one before, the fallback
+when checkpoint.pt is unreadable) and replay/ (chunk files: each checkpoint writes only the episodes
+collected since the previous one; see control.agents.replay_store). Each checkpoint stores the index of
+its replay, so either checkpoint resumes to exactly the replay it was saved with.
+
 Works on any gymnasium goal env with Box observations: the env is given as a factory, and its
 ``compute_reward`` / ``compute_terminated`` as callables.
 """
@@ -12,6 +17,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,8 +29,9 @@ import torch
 
 from control.agents.config import AgentConfigError
 from control.agents.ddpg import DDPGAgent
+from control.agents import replay_store
 from control.agents.replay import Episode, EpisodeReplay, her_goal_index
-from data.io import save_torch, write_text
+from data.io import link_or_copy, save_torch, write_text
 
 CHECKPOINT_VERSION = 1
 
@@ -155,6 +162,8 @@ class Trainer:
                  replay: EpisodeReplay, loop: LoopConfig, run_dir: Path, config_record: dict, seed: int = 0,
                  log: Callable[[str], None] = print, on_event: Callable[[str, int], None] | None = None):
         """``on_event(name, epoch)`` is called at 'epoch_end' (evaluated, nothing written yet),
+        'replay_saved' (the replay's new chunks written, no checkpoint names them yet),
+        'checkpoint_rotated' (the last checkpoint kept as checkpoint.prev.pt, the new one not yet written),
         'checkpoint_saved' (checkpoint written, progress.csv not yet) and 'row_logged'."""
         self.make_env, (self.compute_reward, self.compute_terminated) = make_env, reward_fns
         self.agent, self.replay, self.loop, self.run_dir = agent, replay, loop, Path(run_dir)
@@ -167,28 +176,78 @@ class Trainer:
         """progress.csv's rows; saved in the checkpoint, so the CSV always matches it."""
         self.on_event = on_event or (lambda name, epoch: None)
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        # What the last good checkpoint this trainer wrote or resumed from left on disk:
+        self._good: str | None = None
+        """'current' (checkpoint.pt), 'prev' (checkpoint.prev.pt: checkpoint.pt is unreadable) or None."""
+        self._replay_keep: dict | None = None
+        """Its replay index: the chunks it names stay on disk while it is checkpoint.prev.pt."""
+        self._replay_base: dict | None = None
+        """The index the in-memory replay extends (None: the next checkpoint writes the whole replay)."""
+        self._legacy_replay = False
+        """Its replay is an old-style replay.pt (kept until no checkpoint on disk needs it)."""
 
     # ------------------------------------------------------------------ checkpoints
     @property
     def checkpoint_path(self) -> Path:
         return self.run_dir / "checkpoint.pt"
 
+    @property
+    def prev_checkpoint_path(self) -> Path:
+        return self.run_dir / "checkpoint.prev.pt"
+
+    @property
+    def replay_dir(self) -> Path:
+        return self.run_dir / "replay"
+
     def save(self) -> None:
+        """Chunks of the new episodes, then the previous checkpoint kept as checkpoint.prev.pt, then the
+        new checkpoint.pt with its replay index; a kill anywhere leaves a checkpoint.pt that resumes
+        exactly (to the same replay). Then the files no checkpoint on disk names any more go."""
+        index = None
         if self.loop.checkpoint_replay:
-            rs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in self.replay.state().items()}
-            save_torch(self.run_dir / "replay.pt", {"epoch": self.epoch, "replay": rs})
+            index = replay_store.save_increment(self.replay_dir, self.replay, self.epoch, self._replay_base)
+        self.on_event("replay_saved", self.epoch)
+        if self._good == "current":
+            link_or_copy(self.checkpoint_path, self.prev_checkpoint_path)  # checkpoint.pt stays in place
+        elif self._good is None:
+            self.prev_checkpoint_path.unlink(missing_ok=True)  # not this run's: no fallback
+        # 'prev': checkpoint.pt is the unreadable one; checkpoint.prev.pt stays the previous good checkpoint
+        self.on_event("checkpoint_rotated", self.epoch)
         save_torch(self.checkpoint_path, {
             "version": CHECKPOINT_VERSION, "epoch": self.epoch, "env_steps": self.env_steps, "wall_s": self.wall_s,
             "eval_wall_s": self.eval_wall_s, "agent": self.agent.state_dict(), "rng": self.rng.bit_generator.state,
             "agent_rng": self.agent.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
             "config": json.loads(json.dumps(self.config_record, default=str)), "history": self.history,
+            "replay_index": index,
         })
+        replay_store.collect_garbage(self.replay_dir, [index, self._replay_keep])  # what the two checkpoints name
+        if not self._legacy_replay:
+            (self.run_dir / "replay.pt").unlink(missing_ok=True)  # neither checkpoint reads it
+        self._good, self._replay_keep, self._replay_base, self._legacy_replay = "current", index, index, False
+
+    def _load_latest_checkpoint(self) -> tuple[dict, str]:
+        """checkpoint.pt, or checkpoint.prev.pt (with a one-line warning on stderr) when checkpoint.pt is
+        unreadable or missing; the error about checkpoint.pt when neither loads."""
+        try:
+            return load_checkpoint(self.checkpoint_path), "current"
+        except (AgentConfigError, FileNotFoundError) as e:
+            if not self.prev_checkpoint_path.exists():
+                raise
+            try:
+                ck = load_checkpoint(self.prev_checkpoint_path)
+            except AgentConfigError:
+                raise e from None
+            what = "is missing" if isinstance(e, FileNotFoundError) else "is not a readable RL checkpoint"
+            print(f"warning: {self.checkpoint_path} {what}; resuming from the previous one, {self.prev_checkpoint_path}",
+                  file=sys.stderr, flush=True)
+            return ck, "prev"
 
     def resume(self) -> bool:
         """Continue from this run folder's checkpoint if there is one."""
-        if not self.checkpoint_path.exists():
+        if not (self.checkpoint_path.exists() or self.prev_checkpoint_path.exists()):
             return False
-        ck = load_checkpoint(self.checkpoint_path)
+        ck, self._good = self._load_latest_checkpoint()
+        path = self.checkpoint_path if self._good == "current" else self.prev_checkpoint_path
         self.agent.load_state_dict(ck["agent"], optimizers=True)
         self.epoch, self.env_steps, self.wall_s = ck["epoch"], ck["env_steps"], ck["wall_s"]
         self.eval_wall_s = ck.get("eval_wall_s", 0.0)
@@ -197,6 +256,29 @@ class Trainer:
         self.rng.bit_generator.state = ck["rng"]
         self.agent.rng.bit_generator.state = ck["agent_rng"]
         torch.set_rng_state(ck["torch_rng"])
+        if "replay_index" in ck:
+            self._load_replay(ck["replay_index"])
+        else:
+            self._load_legacy_replay()
+        self.log(f"resumed {path}: epoch {self.epoch}, {self.env_steps} env steps")
+        return True
+
+    def _load_replay(self, index: dict | None) -> None:
+        self._replay_keep, self._replay_base, self._legacy_replay = index, None, False
+        if index is None:
+            return  # saved without its replay (checkpoint_replay=False)
+        try:
+            replay_store.load(self.replay_dir, self.replay, index)
+            self._replay_base = index
+        except Exception as e:  # a missing, unreadable or foreign chunk; a malformed index
+            self.replay.clear()
+            msg = (str(e).splitlines()[0][:300] if isinstance(e, replay_store.ReplayStoreError)
+                   else f"the replay index in the checkpoint is malformed ({type(e).__name__})")
+            self.log(f"{msg}: continuing with an empty replay")
+
+    def _load_legacy_replay(self) -> None:
+        """A checkpoint saved before the chunked replay: the whole replay in replay.pt."""
+        self._replay_keep, self._replay_base, self._legacy_replay = None, None, True
         rp = self.run_dir / "replay.pt"
         if rp.exists():
             try:
@@ -208,8 +290,6 @@ class Trainer:
                 self.replay.load_state({k: v.numpy() for k, v in r["replay"].items()})
             elif r["epoch"] is not None:
                 self.log(f"replay.pt is from epoch {r['epoch']}, checkpoint from {self.epoch}: starting with an empty replay")
-        self.log(f"resumed {self.checkpoint_path}: epoch {self.epoch}, {self.env_steps} env steps")
-        return True
 
     def init_from(self, path: Path) -> None:
         """Start from another run's weights and normaliser (curriculum): replay and optimiser fresh."""

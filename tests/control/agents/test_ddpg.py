@@ -129,21 +129,46 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("kill_at", ["epoch_end", "checkpoint_saved", "row_logged"])
-def test_kill_9_at_any_point_of_an_epoch_resumes_without_duplicate_or_missing_rows(tmp_path, kill_at):
-    """SIGKILL before the checkpoint, between checkpoint and progress row, and after the row: the
-    checkpoint left behind loads, and the resumed run logs each epoch exactly once."""
+_TOY_CMD = ["-m", "tests.control.agents.toy_run", "RUN", "3", "0", "4"]
+
+
+def _toy(run, **env):
+    cmd = [sys.executable, *[str(run) if a == "RUN" else a for a in _TOY_CMD]]
+    return subprocess.run(cmd, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO), **env), capture_output=True,
+                          text=True, timeout=300)
+
+
+def _final_state(run):
+    """Replay and actor weights of the run's last checkpoint, as a resuming run loads them."""
+    from tests.control.agents.toy_run import build
+
+    t = build(run, 3, 0, cycles=4)
+    assert t.resume() and t.epoch == 3
+    return t.replay.state(), t.agent.actor.state_dict()
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    run = tmp_path_factory.mktemp("uninterrupted") / "run"
+    out = _toy(run)
+    assert out.returncode == 0, out.stdout + out.stderr
+    return _final_state(run)
+
+
+@pytest.mark.parametrize("kill_at", ["epoch_end", "replay_saved", "checkpoint_rotated", "checkpoint_saved", "row_logged"])
+def test_kill_9_at_any_point_of_an_epoch_resumes_without_duplicate_or_missing_rows(tmp_path, kill_at, uninterrupted):
+    """SIGKILL before the checkpoint, between the replay's chunks and the checkpoint that names them,
+    between keeping the previous checkpoint and writing the new one, between checkpoint and progress
+    row, and after the row: the checkpoint left behind loads, the resumed run logs each epoch exactly
+    once and ends with the replay and weights of a run never killed."""
     from control.agents import load_checkpoint
 
     run = tmp_path / "run"
-    cmd = [sys.executable, "-m", "tests.control.agents.toy_run", str(run), "3", "0", "4"]
-    env = dict(os.environ, PYTHONPATH=str(REPO), TOY_KILL_AT=f"{kill_at}:2")
-    killed = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    killed = _toy(run, TOY_KILL_AT=f"{kill_at}:2")
     assert killed.returncode == -signal.SIGKILL, killed.stdout + killed.stderr
     ck = load_checkpoint(run / "checkpoint.pt")  # intact and loadable
-    assert ck["epoch"] == (1 if kill_at == "epoch_end" else 2)
-    env.pop("TOY_KILL_AT")
-    out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert ck["epoch"] == (2 if kill_at in ("checkpoint_saved", "row_logged") else 1)
+    out = _toy(run)
     assert out.returncode == 0, out.stdout + out.stderr
     assert f"resumed {run / 'checkpoint.pt'}: epoch {ck['epoch']}" in out.stdout
     rows = _rows(run / "progress.csv")
@@ -151,6 +176,11 @@ def test_kill_9_at_any_point_of_an_epoch_resumes_without_duplicate_or_missing_ro
     # 4 cycles x 4 episodes of the toy env's 10 steps per epoch (success ends some early)
     steps = [int(r["env_steps"]) for r in rows]
     assert steps == sorted(steps) and steps[-1] <= 3 * 4 * 4 * 10 and steps[0] >= 4 * 4
+    replay, actor = _final_state(run)
+    for k in uninterrupted[0]:
+        np.testing.assert_array_equal(replay[k], uninterrupted[0][k], err_msg=k)
+    for k, v in uninterrupted[1].items():
+        torch.testing.assert_close(actor[k], v, rtol=0, atol=0)
 
 
 @pytest.mark.slow
