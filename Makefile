@@ -13,7 +13,7 @@ RESUME ?=
 VARIANTS ?= $(VARIANT)
 SEEDS  ?= $(SEED)
 
-.PHONY: setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-rl clean
+.PHONY: setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-rl bench-replay clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
@@ -67,6 +67,10 @@ rl: $(STAMP)
 
 bench-rl: $(STAMP)
 	$(PY) benchmarks/rl_updates.py
+
+## bench-replay: seconds and bytes per checkpoint of the replay, whole replay.pt vs chunks (ARGS=--full: cpu size)
+bench-replay: $(STAMP)
+	$(PY) benchmarks/replay_checkpoint.py $(ARGS)
 
 ## bench-dataset / bench-detector: images/s of dataset rendering; detector ms/image (cpu vs paper model)
 bench-dataset: $(STAMP)

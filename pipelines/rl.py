@@ -4,7 +4,7 @@ detector in the loop.
     python -m pipelines.rl --variant cam-active-abstr --preset cpu --seed 0 [--stage NAME] [--resume RUN_DIR]
 
 Each stage trains in its own folder artifacts/<preset>/rl/<variant>/seed<k>/<stage>/ (checkpoint.pt,
-replay.pt, progress.csv, tb/, config.json); a stage starts from the previous stage's checkpoint
+checkpoint.prev.pt, replay/, progress.csv, tb/, config.json); a stage starts from the previous stage's checkpoint
 (weights + normaliser; replay and optimiser fresh). Rerunning the command skips finished stages and
 resumes an interrupted one from its last epoch.
 """
