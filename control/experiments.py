@@ -1,9 +1,11 @@
 """What an experiment of the paper is, as a library: a variant (architecture + curriculum of
 stages), the presets of the learner (smoke / cpu / paper), overrides of their numbers, building one
-stage's trainer (env, agent, HER replay) and loading a trained policy for acting.
+stage's trainer (env, agent, HER replay), the run folders of a preset's artifacts
+(``<root>/rl/<variant>[+<tag>]/seed<k>/<stage>``), training a variant through its curriculum and
+loading a trained policy for acting.
 
-``pipelines/rl.py`` wires these to the command line and the run folders; ``pipelines/paper.py``,
-``pipelines/eval_real_detector.py`` and ``pipelines/camera_switch.py`` use them too.
+``pipelines/rl.py`` wires `train_curriculum` to the command line; ``control.evaluation``,
+``control.paper`` and ``pipelines/camera_switch.py`` use the rest.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import functools
 import json
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
+from typing import Callable, Sequence
 
 import gymnasium as gym
 
@@ -251,3 +254,118 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
     trainer = Trainer(make_env, (reward_env.compute_reward, reward_env.compute_terminated), agent, replay, loop_cfg,
                       run_dir, record, seed=seed)
     return trainer, record
+
+
+# ---------------------------------------------------------------------------------------- run folders
+class ExperimentError(ValueError):
+    """An experiment that does not exist: an unknown variant, a stage not in the variant's curriculum."""
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """What a user can fix, for a command line to say in one line (exit 2) rather than a traceback: an
+    unknown variant or stage, a bad setting, a missing, unreadable or mismatched artifact (ExperimentError,
+    AgentConfigError, DatasetError, WeightsError are ValueErrors), a diverged training run."""
+    from control.agents.ddpg import NonFiniteLossError
+
+    return (ValueError, FileNotFoundError, NonFiniteLossError)
+
+
+def run_name(variant: str, tag: str = "") -> str:
+    """``<variant>+<tag>``: a tag keeps an ablation's runs (and its evaluation row) apart."""
+    return f"{variant}+{tag}" if tag else variant
+
+
+def stage_dir(root: Path, variant: str, seed: int, stage: str, tag: str = "") -> Path:
+    """<root>/rl/<variant>[+<tag>]/seed<k>/<stage>, ``root`` a preset's artifacts folder (artifacts/<preset>)."""
+    return Path(root) / "rl" / run_name(variant, tag) / f"seed{seed}" / stage
+
+
+def last_stage_checkpoint(root: Path, variant: str, seed: int, tag: str = "") -> Path:
+    """The checkpoint of the last stage of ``variant``'s curriculum: the policy that evaluation takes."""
+    return stage_dir(root, variant, seed, VARIANTS[variant][1][-1].name, tag) / "checkpoint.pt"
+
+
+def read_stage_record(run_dir: Path) -> dict:
+    """The config.json of a stage folder that `train_curriculum` wrote (variant, seed, stage, settings, tag)."""
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise FileNotFoundError(f"{run_dir} is not a stage folder of `make rl` (no config.json)")
+    return json.loads(path.read_text())
+
+
+def cycle_progress():
+    """A progress bar over each epoch's cycles on a terminal; none in a log, where the trainer's one line
+    per epoch says enough."""
+    import sys
+
+    from tqdm import tqdm
+
+    if not sys.stderr.isatty():
+        return None
+
+    state = {"bar": None}
+
+    def update(cycle: int, cycles: int, epoch: int) -> None:
+        if state["bar"] is None or cycle == 1:
+            if state["bar"] is not None:
+                state["bar"].close()
+            state["bar"] = tqdm(total=cycles, desc=f"epoch {epoch + 1} cycles", unit="cycle", leave=False,
+                                dynamic_ncols=True)
+        state["bar"].update(1)
+        if cycle == cycles:
+            state["bar"].close()
+            state["bar"] = None
+
+    return update
+
+
+def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overrides: dict | None = None,
+                     settings: Sequence[str] = (), tag: str = "", resume: Path | None = None,
+                     stage: str | None = None, init: Path | None = None,
+                     progress: Callable[[], Callable | None] | None = cycle_progress,
+                     log: Callable[[str], None] = print) -> list[dict]:
+    """Train ``variant`` at ``preset`` (a key of PRESET_CONFIGS, changed by ``settings``, SECTION.FIELD=VALUE
+    as `apply_settings`) through its curriculum, each stage in its folder under ``root`` (a preset's
+    artifacts folder; `stage_dir`). A stage starts from the previous stage's checkpoint (weights +
+    normaliser), or from ``init`` for the first; finished stages are skipped and an interrupted one resumes
+    from its last epoch. ``resume``: a stage folder to continue (its config.json names the stage; the
+    stages before it are taken as done). ``stage``: train only this one. ``overrides``: LoopConfig fields
+    (epochs, n_envs). ``progress``: called once per stage for the trainer's per-cycle callback.
+    Returns one summary per stage trained (stage, epochs, env_steps, wall_s, dir), which it also logs.
+    Raises ExperimentError (unknown variant or stage), AgentConfigError (a bad setting or checkpoint),
+    FileNotFoundError, NonFiniteLossError."""
+    from data.io import repo_relative, run_info, write_json
+
+    if variant not in VARIANTS:
+        raise ExperimentError(f"unknown variant {variant!r}; choose one of {sorted(VARIANTS)}")
+    preset_cfg = apply_settings(PRESET_CONFIGS[preset], list(settings))
+    _, stages = VARIANTS[variant]
+    names = [s.name for s in stages]
+    if stage and stage not in names:
+        raise ExperimentError(f"variant {variant} has stages {names}, not {stage!r}")
+    resume_stage = read_stage_record(resume)["stage"]["name"] if resume else None
+    previous: Path | None = init
+    summary = []
+    for i, st in enumerate(stages):
+        run_dir = Path(resume) if st.name == resume_stage else stage_dir(root, variant, seed, st.name, tag)
+        skip = (stage and st.name != stage) or (resume_stage and i < names.index(resume_stage))
+        if skip:
+            previous = run_dir / "checkpoint.pt"
+            continue
+        trainer, record = build_stage(variant, st, preset_cfg, seed, run_dir, dict(overrides or {}), run_info())
+        record["settings"], record["tag"] = list(settings), tag
+        write_json(run_dir / "config.json", record, default=str)
+        log(f"== {variant} / {st.name} (seed {seed}) -> {run_dir}")
+        log(trainer.replay.describe())
+        resumed = trainer.resume()
+        if trainer.epoch >= trainer.loop.epochs:
+            log(f"stage {st.name} already finished ({trainer.epoch} epochs); skipping")
+        else:
+            if not resumed and previous is not None:
+                trainer.init_from(previous)
+            trainer.train(progress=progress() if progress else None)
+        summary.append({"stage": st.name, "epochs": trainer.epoch, "env_steps": trainer.env_steps,
+                        "wall_s": round(trainer.wall_s, 1), "dir": repo_relative(run_dir)})
+        previous = run_dir / "checkpoint.pt"
+    log(json.dumps(summary, indent=1))
+    return summary

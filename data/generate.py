@@ -9,7 +9,8 @@ Layout of a dataset folder::
     dataset.json                      manifest, written last: its presence marks the set complete
 
 Each image ``i`` has its own seed stream ``SeedSequence([seed, i])``: the same seed gives the same
-files whatever the number of workers or interruptions.
+files whatever the number of workers or interruptions. `build_dataset` is the whole stage (resume,
+render, COCO files, checks, gallery); ``pipelines/dataset.py`` wires it to the command line.
 """
 
 from __future__ import annotations
@@ -17,12 +18,12 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
 from control.sim import PushWorld, WorldConfig, camera_region, sample_scene
-from data.io import write_bytes
+from data.io import run_info, write_bytes
 from perception.boxes import xyxy_to_xywh
 
 CATEGORY = {"id": 1, "name": "cube", "supercategory": "object"}
@@ -62,6 +63,14 @@ class DatasetConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         return json.loads(json.dumps(d))  # tuples -> lists: what the JSON will hold
+
+
+#: `make dataset PRESET=...`
+DATASET_PRESETS = {
+    "smoke": DatasetConfig(n_train=48, n_val=16),
+    "cpu": DatasetConfig(n_train=8000, n_val=2000),
+    "paper": DatasetConfig(n_train=8000, n_val=2000),
+}
 
 
 def image_rng(seed: int, index: int) -> np.random.Generator:
@@ -256,3 +265,90 @@ def open_dataset(root: Path, image_size_px: int | None = None) -> dict:
             f"`make dataset` at that image size or point to a matching dataset"
         )
     return manifest
+
+
+def validate_with_pycocotools(root: Path) -> dict:
+    """Load both splits with pycocotools; check every file is there and every box is sane."""
+    from pycocotools.coco import COCO
+    import contextlib
+    import io
+
+    out = {}
+    for split in ("train", "val"):
+        with contextlib.redirect_stdout(io.StringIO()):
+            coco = COCO(str(root / "annotations" / f"instances_{split}.json"))
+        for img in coco.dataset["images"]:
+            if not (root / "images" / img["file_name"]).exists():
+                raise DatasetError(f"{root}: image {img['file_name']} is listed but missing; rerun `make dataset`")
+        for ann in coco.dataset["annotations"]:
+            x, y, w, h = ann["bbox"]
+            if w <= 0 or h <= 0:
+                raise DatasetError(f"{root}: annotation {ann['id']} has an empty box")
+        out[split] = {"images": len(coco.getImgIds()), "annotations": len(coco.getAnnIds())}
+    return out
+
+
+def gallery(root: Path, out: Path, n: int = 24, seed: int = 0) -> None:
+    """Sample val images (positives and negatives) with their amodal box and v."""
+    import cv2
+
+    coco = json.loads((root / "annotations" / "instances_val.json").read_text())
+    by_image = {a["image_id"]: a for a in coco["annotations"]}
+    images = coco["images"]
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(images), size=min(n, len(images)), replace=False)
+    tiles = []
+    for k in sorted(pick, key=lambda k: images[k]["visible_fraction"]):
+        info = images[k]
+        img = cv2.imread(str(root / "images" / info["file_name"]))
+        big = cv2.resize(img, None, fx=3, fy=3, interpolation=cv2.INTER_NEAREST)
+        ann = by_image.get(info["id"])
+        if ann is not None:
+            x, y, w, h = (np.array(ann["bbox"]) * 3).astype(int)
+            cv2.rectangle(big, (x, y), (x + w - 1, y + h - 1), (0, 255, 0), 1)
+        label = f"v={info['visible_fraction']:.2f}" + ("" if ann else " neg")
+        strip = np.zeros((16, big.shape[1], 3), np.uint8)
+        cv2.putText(strip, label, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(np.concatenate([strip, big], axis=0))
+    cols = 8
+    while len(tiles) % cols:
+        tiles.append(np.full_like(tiles[0], 255))
+    rows = [np.concatenate(tiles[i : i + cols], axis=1) for i in range(0, len(tiles), cols)]
+    sheet = np.concatenate(rows, axis=0)
+    ok, buf = cv2.imencode(".png", sheet)
+    write_bytes(out, buf.tobytes())
+
+
+def build_dataset(cfg: DatasetConfig, root: Path, *, preset: str, workers: int = 2, gallery_path: Path | None = None,
+                  progress: Callable[[int, int], Any] | None = None, log: Callable[[str], None] = print) -> dict:
+    """The dataset stage: refuse a folder of another configuration, render every image not yet done
+    (resume) with ``workers`` processes, write the COCO files and the manifest (its info records
+    ``preset``), check both splits with pycocotools and draw a gallery (default <root>/gallery.png).
+    ``progress(total, already_done)``: a bar with update(n) and close() (a context manager), or None.
+    Returns the statistics it logs last (rendered now, seconds, images/s, splits, val negatives)."""
+    import time
+
+    root = Path(root)
+    check_existing(cfg, root)
+    done_before = sum(is_done(root, i) for i in range(cfg.n_images))
+    log(f"dataset: {cfg.n_train} train + {cfg.n_val} val images, seed {cfg.seed} -> {root}"
+        + (f" (resuming: {done_before} already done)" if done_before else ""))
+    t0 = time.perf_counter()
+    if progress is None:
+        rendered = generate(cfg, root, workers=workers)
+    else:
+        with progress(cfg.n_images, done_before) as bar:
+            rendered = generate(cfg, root, workers=workers, progress=bar.update)
+    seconds = time.perf_counter() - t0
+    # no command line in the info: the bytes must not depend on how the command was spelled
+    finalize(cfg, root, run_info(description="occluded-push amodal cube dataset", seed=cfg.seed, preset=preset))
+    counts = validate_with_pycocotools(root)
+    gallery_path = Path(gallery_path) if gallery_path is not None else root / "gallery.png"
+    gallery(root, gallery_path, seed=cfg.seed)
+    stats = {"rendered_now": len(rendered), "seconds": round(seconds, 1),
+             "images_per_s": round(len(rendered) / seconds, 1) if rendered else None, "splits": counts}
+    records = load_records(root, range(cfg.n_train, cfg.n_images))
+    stats["val_negatives"] = sum(r["annotation"] is None for r in records)
+    log(json.dumps(stats, indent=1))
+    log(f"done: {root}/annotations/instances_{{train,val}}.json, gallery {gallery_path}")
+    return stats

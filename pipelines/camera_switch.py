@@ -19,8 +19,8 @@ import gymnasium as gym
 import numpy as np
 
 from control.agents import AgentConfigError
+from control.evaluation import RecordingDetector, run_episode
 from perception.detector import SimulatedDetector
-from pipelines.eval_real_detector import RecordingDetector, run_episode
 
 MODES = {"still (as trained)": ("active", "zero"), "own camera head": ("active", None),
          "uniform random camera": ("random", "zero")}

@@ -18,7 +18,10 @@ import sys
 import time
 from pathlib import Path
 
-from pipelines.common import PRESETS, artifacts_dir
+from control.experiments import user_errors
+from control.paper import run_paper
+from data.generate import DATASET_PRESETS, build_dataset
+from pipelines.common import PRESETS, artifacts_dir, progress
 
 
 class ProductError(RuntimeError):
@@ -41,9 +44,8 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
     from data.generate import open_dataset
     from perception.detector import Detection, Frame, SimulatedDetectorParams
     from pipelines.detector import PRESET_CONFIGS as DETECTOR_PRESETS
-    from pipelines.eval_real_detector import detectors_for
-    from control.experiments import VARIANTS, load_policy
-    from pipelines.rl import stage_dir
+    from control.evaluation import detectors_for
+    from control.experiments import VARIANTS, load_policy, stage_dir
 
     root = artifacts_dir(preset)
     checked = []
@@ -106,7 +108,7 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
             hit.detected and (hit.box_xyxy is None or np.shape(hit.box_xyxy) != (4,) or not np.all(np.isfinite(hit.box_xyxy)))):
         raise ProductError(f"{ckpt_path}: the forward pass gave a malformed detection {hit}")
     for stage in VARIANTS[variant][1]:
-        d = stage_dir(preset, variant, seed, stage.name)
+        d = stage_dir(root, variant, seed, stage.name)
         ck_path = need(d / "checkpoint.pt")
         with loading(ck_path, "reading the RL checkpoint"):
             ck = load_rl_checkpoint(ck_path)
@@ -164,15 +166,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--check", action="store_true", help="verify every stage's products at the end")
     args = p.parse_args(argv)
-    from pipelines import dataset, detector, paper
+    # pipelines.detector has no library fit() yet (being refactored into one): its main() stays the call here
+    from pipelines import detector
     from pipelines.detector import PRESET_CONFIGS as DETECTOR_PRESETS
 
     t0 = time.time()
     stamp = lambda name: print(f"\n########## {name} ({args.preset} preset, {(time.time() - t0) / 60:.1f} min)", flush=True)
     stamp("1/4 dataset")
-    rc = dataset.main(["--preset", DETECTOR_PRESETS[args.preset].dataset_preset])
-    if rc:
-        return rc
+    ds_preset = DETECTOR_PRESETS[args.preset].dataset_preset
+    try:
+        build_dataset(DATASET_PRESETS[ds_preset], artifacts_dir(ds_preset) / "dataset", preset=ds_preset,
+                      progress=lambda total, done: progress(total, "rendering", initial=done))
+    except user_errors() as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     stamp("2/4 detector")
     det = artifacts_dir(args.preset) / "detector"
     if (det / "metrics.json").exists() and (det / "metrics.json").stat().st_mtime >= (det / "last.pt").stat().st_mtime:
@@ -182,9 +189,14 @@ def main(argv: list[str] | None = None) -> int:
         if rc:
             return rc
     stamp("3/4 rl + 4/4 eval-real-detector")
-    rc = paper.run(args.preset, [args.variant], [args.seed])
-    if rc:
-        return rc
+    import torch
+
+    torch.set_num_threads(2)  # the evaluation's (eval-real-detector --threads); training sets its own
+    try:
+        run_paper(args.preset, artifacts_dir(args.preset), [args.variant], [args.seed])
+    except user_errors() as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     stamp("done")
     if args.check:
         try:

@@ -6,52 +6,20 @@ detector in the loop.
 Each stage trains in its own folder artifacts/<preset>/rl/<variant>/seed<k>/<stage>/ (checkpoint.pt,
 replay.pt, progress.csv, tb/, config.json); a stage starts from the previous stage's checkpoint
 (weights + normaliser; replay and optimiser fresh). Rerunning the command skips finished stages and
-resumes an interrupted one from its last epoch.
+resumes an interrupted one from its last epoch. The loop itself is
+`control.experiments.train_curriculum`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from control.agents import AgentConfigError
 from control.agents.ddpg import NonFiniteLossError
-from control.experiments import PRESET_CONFIGS, VARIANTS, apply_settings, build_stage
-from data.io import repo_relative, run_info, write_json
+from control.experiments import VARIANTS, ExperimentError, read_stage_record, train_curriculum
 from pipelines.common import PRESETS, artifacts_dir
-
-
-def _cycle_progress():
-    """A progress bar over each epoch's cycles on a terminal; none in a log, where the trainer's one line
-    per epoch says enough."""
-    import sys
-
-    from tqdm import tqdm
-
-    if not sys.stderr.isatty():
-        return None
-
-    state = {"bar": None}
-
-    def update(cycle: int, cycles: int, epoch: int) -> None:
-        if state["bar"] is None or cycle == 1:
-            if state["bar"] is not None:
-                state["bar"].close()
-            state["bar"] = tqdm(total=cycles, desc=f"epoch {epoch + 1} cycles", unit="cycle", leave=False,
-                                dynamic_ncols=True)
-        state["bar"].update(1)
-        if cycle == cycles:
-            state["bar"].close()
-            state["bar"] = None
-
-    return update
-
-
-def stage_dir(preset: str, variant: str, seed: int, stage: str, tag: str = "") -> Path:
-    """artifacts/<preset>/rl/<variant>[+<tag>]/seed<k>/<stage>: a tag keeps an ablation's runs apart."""
-    return artifacts_dir(preset) / "rl" / (f"{variant}+{tag}" if tag else variant) / f"seed{seed}" / stage
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,60 +37,18 @@ def main(argv: list[str] | None = None) -> int:
                         "(recorded in config.json); repeatable")
     p.add_argument("--tag", default="", help="run folder <variant>+<tag> (keeps an ablation apart from the preset's run)")
     args = p.parse_args(argv)
-    resume_stage = None
-    if args.resume:
-        cfg_path = args.resume / "config.json"
-        if not cfg_path.exists():
-            print(f"error: {args.resume} is not a stage folder of `make rl` (no config.json)", file=sys.stderr)
-            return 2
-        rec = json.loads(cfg_path.read_text())
-        args.variant, args.seed, resume_stage = rec["variant"], rec["seed"], rec["stage"]["name"]
-        args.settings = args.settings or rec.get("settings", [])
-        args.tag = args.tag or rec.get("tag", "")
-    if args.variant not in VARIANTS:
-        print(f"error: unknown variant {args.variant!r}; choose one of {sorted(VARIANTS)}", file=sys.stderr)
-        return 2
+    overrides = {k: v for k, v in (("epochs", args.epochs), ("n_envs", args.n_envs)) if v is not None}
     try:
-        preset = apply_settings(PRESET_CONFIGS[args.preset], args.settings)
-    except AgentConfigError as e:
+        if args.resume:  # the stage folder says which run it belongs to
+            rec = read_stage_record(args.resume)
+            args.variant, args.seed = rec["variant"], rec["seed"]
+            args.settings = args.settings or rec.get("settings", [])
+            args.tag = args.tag or rec.get("tag", "")
+        train_curriculum(args.variant, args.preset, args.seed, artifacts_dir(args.preset), overrides=overrides,
+                         settings=args.settings, tag=args.tag, resume=args.resume, stage=args.stage, init=args.init)
+    except (ExperimentError, AgentConfigError, FileNotFoundError, NonFiniteLossError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    overrides = {k: v for k, v in (("epochs", args.epochs), ("n_envs", args.n_envs)) if v is not None}
-    _, stages = VARIANTS[args.variant]
-    if args.stage:
-        names = [s.name for s in stages]
-        if args.stage not in names:
-            print(f"error: variant {args.variant} has stages {names}, not {args.stage!r}", file=sys.stderr)
-            return 2
-    previous: Path | None = args.init
-    summary = []
-    names = [s.name for s in stages]
-    for i, stage in enumerate(stages):
-        run_dir = args.resume if stage.name == resume_stage else stage_dir(args.preset, args.variant, args.seed, stage.name, args.tag)
-        skip = (args.stage and stage.name != args.stage) or (resume_stage and i < names.index(resume_stage))
-        if skip:
-            previous = run_dir / "checkpoint.pt"
-            continue
-        try:
-            trainer, record = build_stage(args.variant, stage, preset, args.seed, run_dir, overrides, run_info())
-            record["settings"], record["tag"] = list(args.settings), args.tag
-            write_json(run_dir / "config.json", record, default=str)
-            print(f"== {args.variant} / {stage.name} (seed {args.seed}) -> {run_dir}")
-            print(trainer.replay.describe())
-            resumed = trainer.resume()
-            if trainer.epoch >= trainer.loop.epochs:
-                print(f"stage {stage.name} already finished ({trainer.epoch} epochs); skipping")
-            else:
-                if not resumed and previous is not None:
-                    trainer.init_from(previous)
-                trainer.train(progress=_cycle_progress())
-        except (AgentConfigError, FileNotFoundError, NonFiniteLossError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-        summary.append({"stage": stage.name, "epochs": trainer.epoch, "env_steps": trainer.env_steps,
-                        "wall_s": round(trainer.wall_s, 1), "dir": repo_relative(run_dir)})
-        previous = run_dir / "checkpoint.pt"
-    print(json.dumps(summary, indent=1))
     return 0
 
 

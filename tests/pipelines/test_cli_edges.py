@@ -84,3 +84,26 @@ def test_camera_switch_on_a_garbage_checkpoint(tmp_path, capsys, content):
     rc = camera_switch.main([str(ck), "--episodes", "1"])
     err = [line for line in capsys.readouterr().err.strip().splitlines()]
     assert rc == 2 and len(err) == 1 and str(ck) in err[0] and "Traceback" not in err[0]
+
+
+def test_a_dataset_folder_of_another_configuration_is_one_line(tmp_path, capsys):
+    """The dataset stage end to end at three images (render, COCO, pycocotools check, gallery), then a
+    second run into the same folder with another size is refused."""
+    out = tmp_path / "ds"
+    base = ["--preset", "smoke", "--out", str(out), "--workers", "1", "--n-val", "1"]
+    assert dataset_stage.main(base + ["--n-train", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "dataset: 2 train + 1 val images" in printed and '"val_negatives"' in printed and "done:" in printed
+    assert (out / "dataset.json").exists() and (out / "gallery.png").exists()
+    rc = dataset_stage.main(base + ["--n-train", "3"])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "another configuration" in line and str(out) in line
+
+
+def test_paper_and_eval_with_an_unknown_variant_are_one_line(capsys):
+    from pipelines import eval_real_detector, paper
+
+    assert paper.main(["--preset", "smoke", "--variants", "cam-magic", "--seeds", "0"]) == 2
+    assert "cam-magic" in _one_error_line(capsys)
+    assert eval_real_detector.main(["--preset", "smoke", "--variants", "cam-magic"]) == 2
+    assert "cam-magic" in _one_error_line(capsys)

@@ -5,10 +5,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from control import evaluation as ev
 from control import experiments
+from control import paper
 from control.agents import AgentConfigError
-from pipelines import eval_real_detector as ev
-from pipelines import paper
 from pipelines import rl
 
 REPO = Path(__file__).resolve().parents[2]
@@ -68,16 +68,37 @@ def _progress(path, steps, success):
         w.writerows([i + 1, s, y] for i, (s, y) in enumerate(zip(steps, success)))
 
 
-def test_curves_count_env_steps_from_the_start_of_the_curriculum(tmp_path, monkeypatch):
-    monkeypatch.setattr(rl, "artifacts_dir", lambda preset: tmp_path)
+def test_curves_count_env_steps_from_the_start_of_the_curriculum(tmp_path):
     base = tmp_path / "rl" / "cam-active-abstr" / "seed0"
     _progress(base / "static-nodistr", [100, 200], [0.1, 0.2])
     _progress(base / "active-nodistr", [50, 120], [0.3, 0.4])
-    x, y = paper.read_curve("cpu", "cam-active-abstr", 0, ("active-nodistr",))
+    x, y = paper.read_curve(tmp_path, "cam-active-abstr", 0, ("active-nodistr",))
     assert x.tolist() == [250, 320] and y.tolist() == [0.3, 0.4]
-    x, y = paper.read_curve("cpu", "cam-active-abstr", 0, ("static-nodistr", "active-nodistr"))
+    x, y = paper.read_curve(tmp_path, "cam-active-abstr", 0, ("static-nodistr", "active-nodistr"))
     assert x.tolist() == [100, 200, 250, 320]
-    assert paper.read_curve("cpu", "cam-active-abstr", 0, ("distractors",)) is None
+    assert paper.read_curve(tmp_path, "cam-active-abstr", 0, ("distractors",)) is None
+
+
+def test_run_folders_are_preset_root_rl_variant_tag_seed_stage(tmp_path):
+    assert experiments.stage_dir(tmp_path, "cam-static", 3, "distractors") == tmp_path / "rl/cam-static/seed3/distractors"
+    assert experiments.stage_dir(tmp_path, "cam-static", 0, "distractors", "priv") == \
+        tmp_path / "rl/cam-static+priv/seed0/distractors"
+    assert experiments.last_stage_checkpoint(tmp_path, "cam-active-abstr", 1, "x") == \
+        tmp_path / "rl/cam-active-abstr+x/seed1/distractors/checkpoint.pt"
+
+
+def test_unknown_variants_and_stages_are_experiment_errors_before_anything_is_written(tmp_path):
+    with pytest.raises(experiments.ExperimentError, match="unknown variant 'cam-magic'"):
+        experiments.train_curriculum("cam-magic", "smoke", 0, tmp_path)
+    with pytest.raises(experiments.ExperimentError, match="has stages"):
+        experiments.train_curriculum("cam-static", "smoke", 0, tmp_path, stage="nope")
+    with pytest.raises(AgentConfigError, match="unknown section"):
+        experiments.train_curriculum("cam-static", "smoke", 0, tmp_path, settings=["robot.hidden=2"])
+    with pytest.raises(experiments.ExperimentError, match="unknown variant"):
+        paper.run_paper("smoke", tmp_path, ["cam-magic"], [0])
+    with pytest.raises(ValueError, match="unknown variant"):
+        ev.evaluate_runs("smoke", tmp_path, ["cam-magic"], [0], ev.EVAL_PRESETS["smoke"])
+    assert not any(tmp_path.iterdir())
 
 
 def test_seed_curves_are_averaged_on_their_common_range():
@@ -142,9 +163,8 @@ def test_an_exported_policy_loads_through_load_policy_and_acts_as_the_checkpoint
     from control.experiments import load_policy
 
     monkeypatch.setattr(rl, "artifacts_dir", lambda preset: tmp_path / preset)
-    monkeypatch.setattr(paper, "artifacts_dir", lambda preset: tmp_path / preset)
     assert rl.main(["--variant", "cam-static", "--preset", "smoke"]) == 0
-    written = paper.export_results("smoke", ["cam-static"], [0], tmp_path / "export")
+    written = paper.export_results(tmp_path / "smoke", ["cam-static"], [0], tmp_path / "export")
     policy = tmp_path / "export/rl/cam-static/seed0/policy.pt"
     assert policy in written
     saved = torch.load(policy, weights_only=True)
@@ -153,7 +173,7 @@ def test_an_exported_policy_loads_through_load_policy_and_acts_as_the_checkpoint
     obs, _ = env.reset(seed=3)
     args = (obs["observation"][None], obs["desired_goal"][None], obs["image"][None])
     exported, record = load_policy(policy, env)
-    original, _ = load_policy(rl.stage_dir("smoke", "cam-static", 0, "distractors") / "checkpoint.pt", env)
+    original, _ = load_policy(experiments.stage_dir(tmp_path / "smoke", "cam-static", 0, "distractors") / "checkpoint.pt", env)
     assert record["variant"] == "cam-static"
     np.testing.assert_array_equal(exported.act(*args, explore=False), original.act(*args, explore=False))
     first_wave, rec = load_policy(REPO / "results/cpu/rl/cam-static/seed0/policy.pt", env)

@@ -12,6 +12,9 @@ import shutil
 import pytest
 import torch
 
+from control.evaluation import EVAL_PRESETS
+from control.experiments import VARIANTS, stage_dir
+from control.paper import run_paper
 from pipelines import dataset as dataset_stage
 from pipelines import detector as detector_stage
 from pipelines import eval_real_detector, paper, pipeline, rl
@@ -56,7 +59,10 @@ def products(tmp_path_factory):
         SimulatedDetectorParams().to_json(det / "calibration.json")
         # rl, eval-real-detector, Table 1 and Fig. 2: the stages themselves
         assert rl.main(["--preset", PRESET, "--variant", VARIANT, "--seed", str(SEED), "--epochs", "1"]) == 0
-        assert paper.run(PRESET, [VARIANT], [SEED], train=False, eval_args=["--episodes", "1", "--videos", "1"]) == 0
+        from dataclasses import replace
+
+        run_paper(PRESET, root / PRESET, [VARIANT], [SEED], train=False,
+                  eval_cfg=replace(EVAL_PRESETS[PRESET], episodes=1, videos=1))
     return root
 
 
@@ -66,9 +72,9 @@ def artifacts(products, tmp_path, monkeypatch):
     root = tmp_path / "artifacts"
     shutil.copytree(products, root)
     _point_artifacts_at(monkeypatch, root)
-    monkeypatch.setattr(dataset_stage, "main", lambda argv: 0)
+    monkeypatch.setattr(pipeline, "build_dataset", lambda *a, **k: {})
     monkeypatch.setattr(detector_stage, "main", lambda argv: 0)
-    monkeypatch.setattr(paper, "run", lambda *a, **k: 0)
+    monkeypatch.setattr(pipeline, "run_paper", lambda *a, **k: root / PRESET / "paper")
     return root / PRESET
 
 
@@ -83,15 +89,15 @@ def test_check_passes_on_the_products_the_stages_write(artifacts, capsys):
     assert rc == 0, err
     assert "all present and well-formed" in out
     checked = pipeline.check_products(PRESET, VARIANT, SEED)
-    for stage in rl.VARIANTS[VARIANT][1]:
-        assert str(rl.stage_dir(PRESET, VARIANT, SEED, stage.name) / "checkpoint.pt") in checked
+    for stage in VARIANTS[VARIANT][1]:
+        assert str(stage_dir(artifacts, VARIANT, SEED, stage.name) / "checkpoint.pt") in checked
     for rel in ("detector/last.pt", "detector/metrics.json", "detector/calibration.json",
                 f"eval/{VARIANT}/seed{SEED}/eval.json", "paper/table1.md", "paper/fig2.png"):
         assert str(artifacts / rel) in checked
 
 
 def _rl_checkpoint(root, stage="distractors"):
-    return rl.stage_dir(PRESET, VARIANT, SEED, stage) / "checkpoint.pt"
+    return stage_dir(root, VARIANT, SEED, stage) / "checkpoint.pt"
 
 
 def _policy_of_another_agent(root):

@@ -94,3 +94,9 @@ def test_a_privileged_critic_run_exports_a_policy_that_acts_in_a_plain_env(tmp_p
     obs, _ = env.reset(seed=0)
     a = agent.act(obs["observation"][None], obs["desired_goal"][None], obs["image"][None], explore=False)
     assert a.shape == (1, 4) and np.all(np.abs(a) <= 1)
+
+
+def test_resume_from_a_folder_that_is_no_stage_folder_is_one_line(tmp_path, capsys):
+    assert stage.main(["--preset", "smoke", "--resume", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{tmp_path} is not a stage folder of `make rl` (no config.json)" in err[0]

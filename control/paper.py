@@ -1,0 +1,191 @@
+"""The paper's experiments as a library: the grid of variants, Fig. 2 from the runs' training curves,
+the run that ties training, real-detector evaluation and aggregation together, and the export of the
+small results. ``root`` is a preset's artifacts folder (artifacts/<preset>): runs under <root>/rl
+(`control.experiments.stage_dir`), evaluations under <root>/eval, Table 1 and Fig. 2 under <root>/paper.
+``pipelines/paper.py`` (`make paper`) and ``pipelines/pipeline.py`` (`make pipeline`) wire it.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable
+
+import numpy as np
+
+from control.experiments import VARIANTS, ExperimentError, stage_dir
+from data.io import save_torch, write_bytes, write_text
+
+if TYPE_CHECKING:
+    from control.evaluation import EvalConfig
+
+#: docs/spec.md "Variants to run" (+ the no-pretraining active run of Fig. 2a, + ours: moving-eye pretraining).
+GRID = ("cam-static", "cam-static-absolute", "cam-static-image", "cam-active-abstr", "cam-active-full", "cam-random",
+        "cam-active-abstr-vis", "cam-active-abstr-scratch", "cam-active-abstr-nopretrain", "cam-active-abstr-randpre")
+TABLE1 = ("cam-active-abstr", "cam-active-abstr-vis", "cam-active-full", "cam-random", "cam-static")
+
+#: Fig. 2 panels: (label, variant, stages whose curves are drawn). The x axis is the variant's env steps
+#: counted from the start of its curriculum, so pretraining costs show.
+FIG2 = {
+    "no distractors": (
+        ("static", "cam-static", ("static-nodistr",)),
+        ("static, absolute", "cam-static-absolute", ("static-nodistr",)),
+        ("static, image only", "cam-static-image", ("static-nodistr",)),
+        ("active + abstr", "cam-active-abstr-nopretrain", ("active-nodistr",)),
+        ("active + abstr, pretrained static", "cam-active-abstr", ("static-nodistr", "active-nodistr")),
+        ("active + abstr, pretrained moving eye (ours)", "cam-active-abstr-randpre", ("random-nodistr", "active-nodistr")),
+    ),
+    "distractors": (
+        ("active + abstr", "cam-active-abstr", ("distractors",)),
+        ("active + abstr + visibility", "cam-active-abstr-vis", ("distractors",)),
+        ("active full", "cam-active-full", ("distractors",)),
+        ("random camera", "cam-random", ("distractors",)),
+        ("static", "cam-static", ("distractors",)),
+        ("active + abstr, from scratch", "cam-active-abstr-scratch", ("distractors",)),
+        ("active + abstr, pretrained moving eye (ours)", "cam-active-abstr-randpre", ("distractors",)),
+    ),
+}
+
+
+def read_curve(root: Path, variant: str, seed: int, stages: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(cumulative env steps, eval success) of the given stages of one run; earlier curriculum stages
+    shift the x axis. None where a stage has no progress yet."""
+    offset, xs, ys = 0, [], []
+    for stage in VARIANTS[variant][1]:
+        path = stage_dir(root, variant, seed, stage.name) / "progress.csv"
+        if not path.exists():
+            if stage.name in stages:
+                return None
+            break
+        rows = list(csv.DictReader(path.open()))
+        if stage.name in stages:
+            xs += [offset + int(r["env_steps"]) for r in rows]
+            ys += [float(r["eval_success_rate"]) for r in rows]
+        if rows:
+            offset += int(rows[-1]["env_steps"])
+    return (np.array(xs), np.array(ys)) if xs else None
+
+
+def mean_se(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 50):
+    """Seeds' curves interpolated on a common grid (over the range all of them cover): mean, SE."""
+    lo, hi = max(c[0][0] for c in curves), min(c[0][-1] for c in curves)
+    x = np.linspace(lo, hi, points) if hi > lo else np.array([hi])
+    y = np.stack([np.interp(x, cx, cy) for cx, cy in curves])
+    se = y.std(axis=0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 else np.zeros(len(x))
+    return x, y.mean(axis=0), se
+
+
+def figure2(preset: str, root: Path, seeds: list[int], out_dir: Path) -> list[dict]:
+    """Draw the two panels from whatever runs of ``root`` exist (``preset`` names them in the title) into
+    <out_dir>/fig2.png and fig2_curves.csv; returns the aggregated curves."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    rows = []
+    for ax, (panel, entries) in zip(axes, FIG2.items()):
+        for label, variant, stages in entries:
+            curves = [c for s in seeds if (c := read_curve(root, variant, s, stages)) is not None]
+            if not curves:
+                continue
+            x, m, se = mean_se(curves)
+            color = plt.cm.tab10(GRID.index(variant) % 10)  # one colour per variant in both panels
+            ax.plot(x, m, color=color, label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
+            ax.fill_between(x, m - se, m + se, color=color, alpha=0.2)
+            rows += [{"panel": panel, "curve": label, "variant": variant, "seeds": len(curves), "env_steps": int(a),
+                      "success_mean": round(float(b), 4), "success_se": round(float(c), 4)} for a, b, c in zip(x, m, se)]
+        ax.set_title(f"{panel} (simulated detector, per-epoch evaluation)")
+        ax.set_xlabel("env steps (from the start of the curriculum)")
+        ax.set_ylabel("success rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=8, loc="upper left")
+    fig.suptitle(f"Fig. 2 ({preset} preset): mean and standard error over seeds {seeds}")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes(out_dir / "fig2.png", buf.getvalue())
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=["panel", "curve", "variant", "seeds", "env_steps", "success_mean", "success_se"])
+    w.writeheader()
+    w.writerows(rows)
+    write_text(out_dir / "fig2_curves.csv", text.getvalue())
+    return rows
+
+
+def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path) -> list[Path]:
+    """Copy what is worth keeping in the repository to ``dest``: per stage progress.csv and config.json,
+    each run's final policy (weights and normaliser, no optimiser state: loads with `load_policy`), the
+    evaluations, Table 1, Fig. 2 and the first episode video of each run."""
+    from control.agents.train import load_checkpoint
+
+    root, dest = Path(root), Path(dest)
+    written = []
+
+    def put(src: Path, rel: str) -> None:
+        if src.exists():
+            write_bytes(dest / rel, src.read_bytes())
+            written.append(dest / rel)
+
+    for v in variants:
+        for s in seeds:
+            run = f"rl/{v}/seed{s}"
+            stages = VARIANTS[v][1]
+            for stage in stages:
+                d = stage_dir(root, v, s, stage.name)
+                put(d / "progress.csv", f"{run}/{stage.name}/progress.csv")
+                put(d / "config.json", f"{run}/{stage.name}/config.json")
+            last = stage_dir(root, v, s, stages[-1].name) / "checkpoint.pt"
+            if last.exists():
+                ck = load_checkpoint(last)
+                ck["agent"] = {k: val for k, val in ck["agent"].items() if not k.endswith("_opt")}
+                ck.pop("rng", None), ck.pop("agent_rng", None), ck.pop("torch_rng", None)
+                save_torch(dest / run / "policy.pt", ck)
+                written.append(dest / run / "policy.pt")
+            ev = root / "eval" / v / f"seed{s}"
+            put(ev / "eval.json", f"eval/{v}/seed{s}/eval.json")
+            if s == seeds[0]:  # one video per variant
+                put(ev / "episode000_real.gif", f"eval/{v}/seed{s}/episode000_real.gif")
+    for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv"):
+        put(root / "paper" / name, name)
+    return written
+
+
+def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *, train: bool = True,
+              evaluate: bool = True, eval_cfg: EvalConfig | None = None,
+              log: Callable[[str], None] = print) -> Path:
+    """Train every (variant, seed) at ``preset`` through its curriculum under ``root`` (finished stages are
+    skipped, interrupted ones resume), evaluate those of Table 1 with the real detector (``eval_cfg``,
+    default the preset's EVAL_PRESETS entry; evaluated policies are not evaluated again), copy Table 1
+    to <root>/paper and draw Fig. 2 there. Returns <root>/paper. Raises what `train_curriculum` and
+    `evaluate_runs` raise (ExperimentError for an unknown variant)."""
+    from control.evaluation import EVAL_PRESETS, evaluate_runs, report
+    from control.experiments import train_curriculum
+
+    root = Path(root)
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        raise ExperimentError(f"unknown variant(s) {unknown}; choose from {sorted(VARIANTS)}")
+    if train:
+        for v in variants:
+            for s in seeds:
+                log(f"\n##### rl: {v}, seed {s} ({preset})")
+                train_curriculum(v, preset, s, root, log=log)
+    out = root / "paper"
+    if evaluate:
+        in_table = [v for v in variants if v in TABLE1 or v in ("cam-active-abstr-scratch", "cam-active-abstr-randpre")]
+        log(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")
+        ev = root / "eval"
+        evaluate_runs(preset, root, in_table, seeds, eval_cfg or EVAL_PRESETS[preset], out_root=ev, log=log)
+        log(report(ev))
+        for name in ("table1.md", "table1.json"):
+            write_bytes(out / name, (ev / name).read_bytes())
+    figure2(preset, root, seeds, out)
+    log(f"\nTable 1: {out / 'table1.md'}\nFig. 2: {out / 'fig2.png'} (curves: {out / 'fig2_curves.csv'})\n"
+        f"videos: {root / 'eval'}/<variant>/seed<k>/episode000_real.gif")
+    return out
