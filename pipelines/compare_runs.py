@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+from data.io import replace_atomically, repo_relative, write_text
 
 
 def read_progress(run: Path) -> list[dict]:
@@ -40,7 +43,7 @@ def summary(label: str, run: Path, rows: list[dict], target: float) -> dict:
     best = int(success.argmax())
     reached = [i for i, s in enumerate(success) if s >= target]
     first = reached[0] if reached else None
-    return {"setting": label, "run": str(run), "epochs": len(rows), "final_success": success[-1],
+    return {"setting": label, "run": repo_relative(run), "epochs": len(rows), "final_success": success[-1],
             "final_env_steps": int(rows[-1]["env_steps"]), "final_minutes": round(minutes(rows[-1]), 1),
             "best_success": success[best], "best_env_steps": int(rows[best]["env_steps"]),
             "best_minutes": round(minutes(rows[best]), 1),
@@ -73,10 +76,7 @@ def plot(groups: dict[str, list[list[dict]]], out: Path) -> None:
         ax.set_ylim(0, 1)
     axes[0].legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(out)
+    replace_atomically(out, lambda tmp: fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".") or "png"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -102,10 +102,11 @@ def main(argv: list[str] | None = None) -> int:
         table.append(summary(label, Path(path), rows, args.target))
     plot(groups, args.out)
     out_csv = args.csv or args.out.with_suffix(".csv")
-    with open(out_csv, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(table[0]), lineterminator="\n")
-        w.writeheader()
-        w.writerows(table)
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=list(table[0]), lineterminator="\n")
+    w.writeheader()
+    w.writerows(table)
+    write_text(out_csv, text.getvalue())
     for row in table:
         print(", ".join(f"{k}={v}" for k, v in row.items() if k != "run"))
     print(f"wrote {args.out} and {out_csv}")
