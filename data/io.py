@@ -18,15 +18,19 @@ from typing import Callable
 REPO = Path(__file__).resolve().parents[1]
 
 
-def replace_atomically(path: str | Path, write: Callable[[str], None]) -> None:
+def replace_atomically(path: str | Path, write: Callable[[str], None], keep_previous: str | Path | None = None) -> None:
     """``write(tmp)`` into a temporary file beside ``path`` (hidden, ending in ``.tmp``), then rename it
-    over ``path``. Parent folders are created."""
+    over ``path``. Parent folders are created. ``keep_previous``: once the new file is complete, the old
+    ``path`` (if any) is first renamed to it, so a later-damaged ``path`` still has its predecessor (a kill
+    between the two renames leaves ``keep_previous`` and no ``path``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
     os.close(fd)
     try:
         write(tmp)
+        if keep_previous is not None and path.exists():
+            os.replace(path, keep_previous)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -45,10 +49,10 @@ def write_json(path: str | Path, obj, indent: int | None = 2, **kwargs) -> None:
     write_text(path, json.dumps(obj, indent=indent, **kwargs))
 
 
-def save_torch(path: str | Path, obj) -> None:
+def save_torch(path: str | Path, obj, keep_previous: str | Path | None = None) -> None:
     import torch
 
-    replace_atomically(path, lambda tmp: torch.save(obj, tmp))
+    replace_atomically(path, lambda tmp: torch.save(obj, tmp), keep_previous)
 
 
 def repo_relative(path: str | Path) -> str:

@@ -38,11 +38,16 @@ class CocoCubeDataset(torch.utils.data.Dataset):
         return np.asarray(Image.open(self.root / "images" / self.images[i]["file_name"]).convert("RGB"))
 
     def __getitem__(self, i: int):
+        return self.get(i, flip=bool(self.flip and self.rng.uniform() < 0.5))
+
+    def get(self, i: int, flip: bool = False):
+        """Image ``i`` and its target, mirrored left-right when ``flip`` (the training loop draws the flips
+        itself, from the seed and the epoch, so that a resumed run sees the same ones)."""
         info = self.images[i]
         image = torch.from_numpy(self.load_image(i).copy()).permute(2, 0, 1).float().div_(255.0)
         boxes = torch.as_tensor(xywh_to_xyxy(np.array(self.boxes.get(info["id"], []), dtype=np.float32).reshape(-1, 4)),
                                 dtype=torch.float32)
-        if self.flip and self.rng.uniform() < 0.5:
+        if flip:
             image = image.flip(-1)
             w = image.shape[-1]
             boxes = torch.stack([w - boxes[:, 2], boxes[:, 1], w - boxes[:, 0], boxes[:, 3]], dim=1) if len(boxes) else boxes

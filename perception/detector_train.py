@@ -6,12 +6,15 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import torch
 
+from data.io import save_torch, write_text
 from perception.boxes import box_centre, xywh_to_xyxy
 from perception.camera import CameraPose, Intrinsics, lift_to_plane
 from perception.detector import PiecewiseLinear, SimulatedDetectorParams, paper_detection_curve
@@ -43,6 +46,9 @@ class TrainConfig:
     flip: bool = True
     seed: int = 0
     grad_clip_norm: float = 10.0
+    checkpoint_every_s: float = 300.0
+    """Wall-clock seconds between mid-epoch checkpoints (last.pt is also written at every epoch end);
+    0 writes one after every iteration. Bounds the training lost to a kill."""
 
     def __post_init__(self) -> None:
         if self.optimizer not in ("adamw", "sgd"):
@@ -51,6 +57,8 @@ class TrainConfig:
             raise ValueError(f"schedule must be 'cosine' or 'step', got {self.schedule!r}")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError("epochs and batch_size must be >= 1")
+        if not self.checkpoint_every_s >= 0:
+            raise ValueError(f"checkpoint_every_s must be >= 0 seconds, got {self.checkpoint_every_s}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -82,13 +90,17 @@ def set_backbone_trainable(model, trainable: bool) -> None:
 
 
 def train_one_epoch(model, optimizer, loader, cfg: TrainConfig, epoch: int, start_iteration: int,
-                    iters_per_epoch: int, on_iteration: Callable[[dict], None] | None = None) -> dict:
+                    iters_per_epoch: int, on_iteration: Callable[[dict], None] | None = None,
+                    max_iterations: int | None = None) -> dict:
+    """At most ``max_iterations`` (default ``iters_per_epoch``) steps over ``loader``; the learning rate
+    follows the global iteration, ``start_iteration`` onwards, for epochs of ``iters_per_epoch``."""
     model.train()
     sums: dict[str, float] = {}
     n = 0
     iteration = start_iteration
+    limit = iters_per_epoch if max_iterations is None else max_iterations
     for images, targets in loader:
-        if n >= iters_per_epoch:
+        if n >= limit:
             break
         lr = lr_at(cfg, iteration, iters_per_epoch)
         for g in optimizer.param_groups:
@@ -113,8 +125,192 @@ def train_one_epoch(model, optimizer, loader, cfg: TrainConfig, epoch: int, star
         n += 1
         iteration += 1
         if on_iteration:
-            on_iteration({"epoch": epoch, "iteration": iteration, "lr": lr, "loss": float(loss.detach()), **values})
+            on_iteration({"epoch": epoch, "iteration": iteration, "lr": lr, "loss": float(loss.detach()), **values,
+                          "image_ids": [t.get("image_id") for t in targets]})
     return {k: v / max(n, 1) for k, v in sums.items()} | {"iterations": n}
+
+
+def iterations_per_epoch(cfg: TrainConfig, n_images: int) -> int:
+    """``cfg.iters_per_epoch``, or enough batches to cover ``n_images`` once."""
+    return cfg.iters_per_epoch or -(-n_images // cfg.batch_size)
+
+
+def epoch_order(seed: int, epoch: int, n_images: int, batch_size: int, iters: int,
+                flip: bool) -> list[list[tuple[int, bool]]]:
+    """The ``iters`` batches of epoch ``epoch``: (image index, mirrored) pairs, a pure function of
+    (seed, epoch), so a run resumed mid-epoch sees exactly the batches an uninterrupted one would.
+    Shuffled passes over the images, as often as ``iters`` needs, a last partial batch dropped (all the
+    images in one batch when there are fewer than ``batch_size``)."""
+    order_seq, flip_seq = np.random.SeedSequence([seed, epoch]).spawn(2)
+    order_rng, flip_rng = np.random.default_rng(order_seq), np.random.default_rng(flip_seq)
+    size = min(batch_size, n_images)
+    per_pass = max(n_images // size, 1)
+    batches: list[np.ndarray] = []
+    while len(batches) < iters:
+        perm = order_rng.permutation(n_images)
+        batches += [perm[k * size:(k + 1) * size] for k in range(per_pass)]
+    flips = flip_rng.uniform(size=(iters, size)) < 0.5 if flip else np.zeros((iters, size), bool)
+    return [[(int(i), bool(f)) for i, f in zip(b, fl)] for b, fl in zip(batches[:iters], flips)]
+
+
+CHECKPOINT_NAME = "last.pt"
+PREVIOUS_CHECKPOINT_NAME = "last.prev.pt"
+"""The checkpoint ``last.pt`` replaced, kept until the next one: a damaged ``last.pt`` costs one interval."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    state: dict
+    path: Path
+
+
+def latest_checkpoint(run_dir: str | Path, warn: Callable[[str], None] | None = None) -> Checkpoint | None:
+    """The run's newest readable checkpoint: ``last.pt``, or when that cannot be read (or a kill left
+    none between two renames) ``last.prev.pt``, with one line to ``warn``. None when there is neither;
+    a WeightsError (naming ``last.pt``) when no readable one is left."""
+    from perception.frcnn import WeightsError, load_checkpoint
+
+    last, prev = Path(run_dir) / CHECKPOINT_NAME, Path(run_dir) / PREVIOUS_CHECKPOINT_NAME
+    if not last.exists() and not prev.exists():
+        return None
+    problem = f"{last} is missing"
+    if last.exists():
+        try:
+            return Checkpoint(load_checkpoint(last), last)
+        except WeightsError as e:
+            if not prev.exists():
+                raise
+            problem, error = f"{last} cannot be read", e
+    try:
+        state = load_checkpoint(prev)
+    except WeightsError:
+        if last.exists():
+            raise error from None
+        raise
+    if warn:
+        warn(f"{problem}; resuming from the previous checkpoint {prev} (at most one save interval older)")
+    return Checkpoint(state, prev)
+
+
+@dataclass(frozen=True)
+class FitResult:
+    epochs_done: int
+    iteration: int
+    """Global iterations trained, the resumed ones included."""
+    history: list[dict]
+    """One row per finished epoch (train_log.csv): epoch, iteration, wall_s and the mean losses."""
+    resumed_from: Path | None
+
+
+_ROW_META = ("epoch", "iteration", "lr", "loss", "image_ids")
+
+
+def fit(model, cfg: TrainConfig, train, run_dir: str | Path, seed: int | None = None, *,
+        log: Callable[[dict], None] | None = None, resume: Checkpoint | None = None,
+        checkpoint_extra: dict | None = None, clock: Callable[[], float] = time.monotonic,
+        on_checkpoint: Callable[[dict], None] | None = None) -> FitResult:
+    """Train ``model`` in place for ``cfg.epochs`` epochs over ``train`` (a CocoCubeDataset: ``len`` and
+    ``get(i, flip)``), writing ``run_dir``/last.pt every ``cfg.checkpoint_every_s`` seconds of ``clock``
+    and at each epoch end (the one it replaces kept as last.prev.pt), and train_log.csv at each epoch end.
+
+    ``resume`` (from ``latest_checkpoint``) continues a run exactly: weights, optimiser, the iteration
+    inside the epoch (the batches already trained are skipped, the order being a pure function of
+    (seed, epoch), see ``epoch_order``), the learning rate by global iteration, the loss sums of the
+    epoch, and torch's global RNG (the detector's proposal samplers draw from it). ``log(row)`` is called
+    after every iteration (epoch, iteration, lr, losses, image_ids); ``on_checkpoint(info)`` after every
+    write of last.pt. ``checkpoint_extra`` (model config, init, run info) is stored in each checkpoint.
+    A pretrained model's backbone is frozen for the first ``cfg.heads_only_epochs`` epochs (give 0 for a
+    model trained from scratch); the optimiser is rebuilt when that set of trainable parameters changes."""
+    from perception.coco_data import collate
+
+    run_dir = Path(run_dir)  # created by the first write (data.io)
+    seed = cfg.seed if seed is None else seed
+    ckpt_path, prev_path = run_dir / CHECKPOINT_NAME, run_dir / PREVIOUS_CHECKPOINT_NAME
+    ipe = iterations_per_epoch(cfg, len(train))
+    state = resume.state if resume else {}
+    start_epoch, iteration = int(state.get("epoch", 0)), int(state.get("iteration", 0))
+    epoch_iteration = int(state.get("epoch_iteration", 0))
+    sums: dict[str, float] = dict(state.get("epoch_sums", {}))
+    history: list[dict] = list(state["history"] if "history" in state else
+                               _read_csv(run_dir / "train_log.csv") if resume else [])
+    wall_before = float(state.get("train_wall_s", 0.0))
+    if resume:
+        model.load_state_dict(state["model"])
+        if "torch_rng_state" in state:
+            torch.set_rng_state(state["torch_rng_state"])
+    # resumed from last.prev.pt: last.pt is damaged, and must not replace the good previous one
+    keep_previous = resume is None or resume.path.name != PREVIOUS_CHECKPOINT_NAME
+    t0 = clock()
+    last_save = t0
+    optimizer, optimizer_heads_only = None, None
+
+    def save(epochs_done: int) -> None:
+        nonlocal keep_previous, last_save
+        save_torch(ckpt_path, {
+            "model": model.state_dict(), "optimizer": optimizer.state_dict(), "heads_only": optimizer_heads_only,
+            "epoch": epochs_done, "iteration": iteration, "epoch_iteration": epoch_iteration,
+            "epoch_sums": dict(sums), "history": list(history), "train_wall_s": wall_before + clock() - t0,
+            "torch_rng_state": torch.get_rng_state(), "train_config": cfg.to_dict(), **(checkpoint_extra or {}),
+        }, keep_previous=prev_path if keep_previous else None)
+        keep_previous = True
+        last_save = clock()
+        if on_checkpoint:
+            on_checkpoint({"path": ckpt_path, "epoch": epochs_done, "epoch_iteration": epoch_iteration,
+                           "iteration": iteration, "time": last_save})
+
+    for epoch in range(start_epoch, cfg.epochs):
+        heads_only = epoch < cfg.heads_only_epochs
+        set_backbone_trainable(model, not heads_only)
+        if optimizer is None or heads_only != optimizer_heads_only:
+            optimizer, optimizer_heads_only = make_optimizer(model, cfg), heads_only
+            if "optimizer" in state and epoch == start_epoch and state.get("heads_only", heads_only) == heads_only:
+                try:
+                    optimizer.load_state_dict(state["optimizer"])
+                except ValueError:
+                    pass  # an older checkpoint saved before heads-only -> all layers: fresh optimiser
+        batches = epoch_order(seed, epoch, len(train), cfg.batch_size, ipe, cfg.flip)[epoch_iteration:]
+        loader = (collate([train.get(i, flip=f) for i, f in b]) for b in batches)
+
+        def after_step(row: dict) -> None:
+            nonlocal iteration, epoch_iteration
+            iteration, epoch_iteration = row["iteration"], epoch_iteration + 1
+            for k, v in row.items():
+                if k not in _ROW_META:
+                    sums[k] = sums.get(k, 0.0) + v
+            sums["loss"] = sums.get("loss", 0.0) + row["loss"]
+            if log:
+                log(row)
+            if epoch_iteration < ipe and clock() - last_save >= cfg.checkpoint_every_s:
+                save(epoch)
+
+        train_one_epoch(model, optimizer, loader, cfg, epoch, iteration, ipe, after_step, max_iterations=len(batches))
+        history.append({"epoch": epoch + 1, "iteration": iteration, "wall_s": round(wall_before + clock() - t0, 1),
+                        **{k: round(v / max(epoch_iteration, 1), 5) for k, v in sums.items()}})
+        sums, epoch_iteration = {}, 0
+        save(epoch + 1)
+        _write_csv(run_dir / "train_log.csv", history)
+    return FitResult(max(start_epoch, cfg.epochs), iteration, history, resume.path if resume else None)
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    import csv
+
+    buf = io.StringIO()
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n")
+    w.writeheader()
+    w.writerows(rows)
+    write_text(path, buf.getvalue())
+
+
+def _read_csv(path: Path) -> list[dict]:
+    """The rows of a train_log.csv written before checkpoints carried their history."""
+    import csv
+
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
 
 
 @torch.no_grad()

@@ -3,15 +3,18 @@ pycocotools (overall and by visibility), and calibrate the simulated detector ag
 
     python -m pipelines.detector --preset cpu [--weights FILE | --torchvision-coco] [--seed 0]
 
-Writes to artifacts/<preset>/detector/: last.pt (resumable, written every epoch), train_log.csv,
-tb/ (TensorBoard), metrics.json, calibration.json (loadable by SimulatedDetectorParams.from_json),
-detection_rate_vs_v.png, predictions.png. An interrupted run resumes from last.pt.
+Writes to artifacts/<preset>/detector/: last.pt (resumable: written at every epoch end and every
+--checkpoint-every-s seconds inside an epoch, 300 by default), last.prev.pt (the one it replaced),
+train_log.csv, tb/ (TensorBoard), metrics.json, calibration.json (loadable by
+SimulatedDetectorParams.from_json), detection_rate_vs_v.png, predictions.png. An interrupted run resumes
+from last.pt where it stopped, mid-epoch included, and trains on to the same weights as an uninterrupted
+one; a damaged last.pt is reported in one line and the run resumes from last.prev.pt. The loop itself is
+perception.detector_train.fit.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -25,14 +28,14 @@ from data.generate import DatasetError, open_dataset
 from data.io import replace_atomically, repo_relative, run_info, save_torch, write_bytes, write_json
 from perception.coco_data import CocoCubeDataset, collate
 from perception.detector_train import (
-    VISIBILITY_BINS, NonFiniteLossError, TrainConfig, calibrate, coco_ap, make_optimizer, per_image_outcomes,
-    predict, rate_by_visibility, set_backbone_trainable, train_one_epoch,
+    VISIBILITY_BINS, NonFiniteLossError, TrainConfig, calibrate, coco_ap, fit, iterations_per_epoch, latest_checkpoint,
+    per_image_outcomes, predict, rate_by_visibility,
 )
 from perception.frcnn import (
-    DetectorModelConfig, WeightsError, build_model, detectron2_model_config, is_detectron2_file, load_checkpoint,
-    load_pretrained, read_weights_file, torchvision_coco_resnet50_state,
+    DetectorModelConfig, WeightsError, build_model, detectron2_model_config, is_detectron2_file, load_pretrained,
+    read_weights_file, torchvision_coco_resnet50_state,
 )
-from pipelines.common import PRESETS, artifacts_dir
+from pipelines.common import PRESETS, artifacts_dir, progress
 
 #: Lifting plane: the env's default (cube mid-height above the table top), see control.envs.
 LIFT_PLANE_ABOVE_TABLE_M = 0.03
@@ -73,15 +76,6 @@ def save_checkpoint(path: Path, state: dict) -> None:
     save_torch(path, state)
 
 
-def append_csv(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
-
-
 def init_weights(model, args, model_cfg: DetectorModelConfig) -> dict | None:
     if args.weights:
         return load_pretrained(model, read_weights_file(args.weights), source=str(args.weights))
@@ -94,10 +88,8 @@ def init_weights(model, args, model_cfg: DetectorModelConfig) -> dict | None:
 
 def evaluate_and_calibrate(model, model_cfg, val: CocoCubeDataset, coco_val: dict, threshold: float,
                            lift_plane_z: float, out: Path) -> dict:
-    from tqdm import tqdm
-
     t0 = time.perf_counter()
-    with tqdm(total=len(val), desc="evaluating", unit="img", dynamic_ncols=True, mininterval=1.0) as bar:
+    with progress(len(val), "evaluating", unit="img") as bar:
         preds = predict(model, val, on_batch=bar.update)
     ms_per_image = 1e3 * (time.perf_counter() - t0) / max(len(val), 1)
     ann_v = {a["image_id"]: a["visible_fraction"] for a in coco_val["annotations"]}
@@ -199,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--torchvision-coco", action="store_true",
                    help="init from torchvision's COCO Faster R-CNN ResNet-50 FPN (downloads; needs internet)")
     p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--checkpoint-every-s", type=float, default=None,
+                   help="seconds between mid-epoch checkpoints (default: the preset's, 300); 0: every iteration")
     p.add_argument("--score-threshold", type=float, default=None)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--eval-only", action="store_true", help="skip training: evaluate last.pt")
@@ -227,6 +221,12 @@ def main(argv: list[str] | None = None) -> int:
         model_cfg = detectron2_model_config(model_cfg)
     if args.epochs:
         train_cfg = replace(train_cfg, epochs=args.epochs)
+    if args.checkpoint_every_s is not None:
+        try:
+            train_cfg = replace(train_cfg, checkpoint_every_s=args.checkpoint_every_s)
+        except ValueError as e:
+            print(f"error: --checkpoint-every-s: {e}", file=sys.stderr)
+            return 2
     threshold = args.score_threshold if args.score_threshold is not None else preset.score_threshold
     torch.set_num_threads(args.threads)
     # denormal floats appear as the weights train and slow CPU kernels (measured ~25% here)
@@ -240,92 +240,45 @@ def main(argv: list[str] | None = None) -> int:
     except DatasetError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    train = CocoCubeDataset(dataset_root, "train", flip=train_cfg.flip, seed=args.seed)
+    train = CocoCubeDataset(dataset_root, "train")  # fit() draws the flips from (seed, epoch)
     val = CocoCubeDataset(dataset_root, "val")
     if len(train) == 0:
         print(f"error: {dataset_root} has an empty training split; run `make dataset` with n_train > 0", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out / "last.pt"
 
     model = build_model(model_cfg)
-    optimizer = None
-    start_epoch, iteration, init_info = 0, 0, None
-    if ckpt_path.exists():
-        try:
-            ckpt = load_checkpoint(ckpt_path)
-        except WeightsError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-        if ckpt["model_config"] != model_cfg.to_dict():
-            print(f"error: {ckpt_path} was trained with another model configuration; use another --out or delete it",
+    try:
+        found = latest_checkpoint(out, warn=lambda line: print(f"warning: {line}", file=sys.stderr))
+    except WeightsError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    init_info = None
+    if found:
+        if found.state["model_config"] != model_cfg.to_dict():
+            print(f"error: {found.path} was trained with another model configuration; use another --out or delete it",
                   file=sys.stderr)
             return 2
-        model.load_state_dict(ckpt["model"])
-        start_epoch, iteration, init_info = ckpt["epoch"], ckpt["iteration"], ckpt.get("init")
-        print(f"resuming {ckpt_path}: {start_epoch} of {train_cfg.epochs} epochs done")
-    elif not args.eval_only:
+        init_info = found.state.get("init")
+        print(f"resuming {found.path}: {found.state['epoch']} of {train_cfg.epochs} epochs done"
+              + (f", {found.state['epoch_iteration']} iterations into the next" if found.state.get("epoch_iteration") else ""))
+    elif args.eval_only:
+        print(f"error: --eval-only needs {out / 'last.pt'}; train first with `make detector`", file=sys.stderr)
+        return 2
+    else:
         try:
             init_info = init_weights(model, args, model_cfg)
         except WeightsError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-    elif args.eval_only:
-        print(f"error: --eval-only needs {ckpt_path}; train first with `make detector`", file=sys.stderr)
-        return 2
 
-    iters_per_epoch = train_cfg.iters_per_epoch or -(-len(train) // train_cfg.batch_size)
     info = run_info(dataset=repo_relative(dataset_root), dataset_info=manifest.get("info", {}), preset=args.preset, seed=args.seed)
-    writer = None
-    if start_epoch < train_cfg.epochs and not args.eval_only:
-        from torch.utils.tensorboard import SummaryWriter
-        from tqdm import tqdm
-
-        writer = SummaryWriter(str(out / "tb"))
-        g = torch.Generator().manual_seed(args.seed)
-        loader = torch.utils.data.DataLoader(train, batch_size=train_cfg.batch_size, shuffle=True, collate_fn=collate,
-                                             generator=g, drop_last=len(train) >= train_cfg.batch_size)
-        t_start = time.perf_counter()
-        for epoch in range(start_epoch, train_cfg.epochs):
-            heads_only = model_cfg.pretrained and epoch < train_cfg.heads_only_epochs
-            set_backbone_trainable(model, not heads_only)
-            optimizer = make_optimizer(model, train_cfg)
-            if ckpt_path.exists() and epoch == start_epoch and "optimizer" in (ck := load_checkpoint(ckpt_path)):
-                try:
-                    optimizer.load_state_dict(ck["optimizer"])
-                except ValueError:
-                    pass  # heads-only -> all layers: a new parameter set, fresh optimizer
-            bar = tqdm(total=iters_per_epoch, desc=f"epoch {epoch + 1}/{train_cfg.epochs}", unit="it",
-                       dynamic_ncols=True, mininterval=2.0)
-
-            def log(row, bar=bar):
-                bar.update(1)
-                bar.set_postfix(loss=f"{row['loss']:.3f}", lr=f"{row['lr']:.1e}")
-                writer.add_scalar("train/loss", row["loss"], row["iteration"])
-                writer.add_scalar("train/lr", row["lr"], row["iteration"])
-
-            try:
-                # each epoch repeats the loader as often as iters_per_epoch needs
-                stats, done = {}, 0
-                while done < iters_per_epoch:
-                    s = train_one_epoch(model, optimizer, loader, train_cfg, epoch, iteration, iters_per_epoch - done, log)
-                    done += s["iterations"]
-                    iteration += s["iterations"]
-                    stats = s
-            except NonFiniteLossError as e:
-                bar.close()
-                print(f"error: {e}", file=sys.stderr)
-                return 3
-            bar.close()
-            elapsed = time.perf_counter() - t_start
-            append_csv(out / "train_log.csv", {"epoch": epoch + 1, "iteration": iteration, "wall_s": round(elapsed, 1),
-                                               **{k: round(v, 5) for k, v in stats.items() if k != "iterations"}})
-            save_checkpoint(ckpt_path, {
-                "model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch + 1,
-                "iteration": iteration, "model_config": model_cfg.to_dict(), "train_config": train_cfg.to_dict(),
-                "init": init_info, "run_info": info,
-            })
-        writer.close()
+    if args.eval_only or (found and found.state["epoch"] >= train_cfg.epochs):
+        model.load_state_dict(found.state["model"])
+    else:
+        rc = _train(model, model_cfg, train_cfg, train, out, args.seed, found, {"init": init_info, "run_info": info})
+        if rc:
+            return rc
 
     plane_z = _table_top_z(manifest) + LIFT_PLANE_ABOVE_TABLE_M
     coco_val = val.coco
@@ -338,6 +291,33 @@ def main(argv: list[str] | None = None) -> int:
                       **{k: v for k, v in o.items() if k.startswith("v_0")},
                       "inference_ms_per_image": result["inference_ms_per_image"]}, indent=1))
     print(f"done: {out}/metrics.json, calibration.json, detection_rate_vs_v.png, predictions.png")
+    return 0
+
+
+def _train(model, model_cfg: DetectorModelConfig, train_cfg: TrainConfig, train: CocoCubeDataset, out: Path,
+           seed: int, resume, extra: dict) -> int:
+    """fit() with a progress bar and TensorBoard scalars; 3 when the loss turns non-finite."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    total = train_cfg.epochs * iterations_per_epoch(train_cfg, len(train))
+    bar = progress(total, "training", initial=int(resume.state["iteration"]) if resume else 0, unit="it")
+    writer = SummaryWriter(str(out / "tb"))
+
+    def log(row: dict) -> None:
+        bar.update(1)
+        bar.set_postfix(epoch=f"{row['epoch'] + 1}/{train_cfg.epochs}", loss=f"{row['loss']:.3f}", lr=f"{row['lr']:.1e}")
+        writer.add_scalar("train/loss", row["loss"], row["iteration"])
+        writer.add_scalar("train/lr", row["lr"], row["iteration"])
+
+    try:
+        fit(model, train_cfg, train, out, seed, log=log, resume=resume,
+            checkpoint_extra={"model_config": model_cfg.to_dict(), **extra})
+    except NonFiniteLossError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    finally:
+        bar.close()
+        writer.close()
     return 0
 
 

@@ -58,6 +58,34 @@ def test_truncated_detector_checkpoint_on_resume(tmp_path, capsys, tiny_dataset)
     assert rc == 2 and str(out / "last.pt") in line and "not a readable detector checkpoint" in line
 
 
+def test_truncated_detector_checkpoint_with_a_good_previous_one_resumes_from_it(tmp_path, capsys, tiny_dataset,
+                                                                               monkeypatch):
+    monkeypatch.setattr(detector_stage, "evaluate_and_calibrate", lambda *a, **k: {
+        "coco": {"overall": None, "v_at_least_0.3": None}, "inference_ms_per_image": 0.0})
+    out = tmp_path / "d"
+    args = ["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(out), "--checkpoint-every-s", "0"]
+    assert detector_stage.main(args + ["--epochs", "1"]) == 0  # 3 iterations: last.pt after the 3rd, last.prev.pt after the 2nd
+    good = (out / "last.pt").read_bytes()
+    (out / "last.pt").write_bytes(good[: len(good) // 3])
+    capsys.readouterr()
+    assert detector_stage.main(args + ["--epochs", "2"]) == 0
+    captured = capsys.readouterr()
+    warnings = [line for line in captured.err.splitlines() if line.startswith("warning")]
+    assert len(warnings) == 1 and str(out / "last.pt") in warnings[0] and str(out / "last.prev.pt") in warnings[0]
+    assert "Traceback" not in captured.err
+    assert f"resuming {out / 'last.prev.pt'}: 0 of 2 epochs done, 2 iterations into the next" in captured.out
+    log = (out / "train_log.csv").read_text().splitlines()
+    assert [line.split(",")[:2] for line in log[1:]] == [["1", "3"], ["2", "6"]]
+
+
+def test_negative_checkpoint_interval(tmp_path, capsys, tiny_dataset):
+    rc = detector_stage.main(["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(tmp_path / "d"),
+                              "--checkpoint-every-s", "-5"])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "--checkpoint-every-s" in line and ">= 0" in line
+    assert not (tmp_path / "d").exists()
+
+
 def test_truncated_coco_file_in_a_finished_dataset(tmp_path, capsys):
     import shutil
 
