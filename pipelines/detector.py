@@ -26,7 +26,7 @@ import torch
 
 from data.generate import DatasetError, open_dataset
 from data.io import replace_atomically, repo_relative, run_info, save_torch, write_bytes, write_json
-from perception.coco_data import CocoCubeDataset, collate
+from perception.coco_data import CocoCubeDataset
 from perception.detector_train import (
     VISIBILITY_BINS, NonFiniteLossError, TrainConfig, calibrate, coco_ap, fit, iterations_per_epoch, latest_checkpoint,
     per_image_outcomes, predict, rate_by_visibility,
@@ -219,14 +219,14 @@ def main(argv: list[str] | None = None) -> int:
               "from scratch (see README, 'Detector weights')", file=sys.stderr)
     if args.weights and is_detectron2_file(args.weights):
         model_cfg = detectron2_model_config(model_cfg)
-    if args.epochs:
-        train_cfg = replace(train_cfg, epochs=args.epochs)
-    if args.checkpoint_every_s is not None:
-        try:
-            train_cfg = replace(train_cfg, checkpoint_every_s=args.checkpoint_every_s)
-        except ValueError as e:
-            print(f"error: --checkpoint-every-s: {e}", file=sys.stderr)
-            return 2
+    for flag, field, value in (("--epochs", "epochs", args.epochs),
+                               ("--checkpoint-every-s", "checkpoint_every_s", args.checkpoint_every_s)):
+        if value is not None:
+            try:
+                train_cfg = replace(train_cfg, **{field: value})
+            except ValueError as e:
+                print(f"error: {flag} {value}: {e}", file=sys.stderr)
+                return 2
     threshold = args.score_threshold if args.score_threshold is not None else preset.score_threshold
     torch.set_num_threads(args.threads)
     # denormal floats appear as the weights train and slow CPU kernels (measured ~25% here)
@@ -260,8 +260,9 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
         init_info = found.state.get("init")
+        into = found.state.get("epoch_iteration", 0)
         print(f"resuming {found.path}: {found.state['epoch']} of {train_cfg.epochs} epochs done"
-              + (f", {found.state['epoch_iteration']} iterations into the next" if found.state.get("epoch_iteration") else ""))
+              + (f", {into} iterations into the next" if into else ""))
     elif args.eval_only:
         print(f"error: --eval-only needs {out / 'last.pt'}; train first with `make detector`", file=sys.stderr)
         return 2

@@ -61,3 +61,18 @@ def test_progress_in_a_log_prints_one_line_per_tenth(capsys, monkeypatch):
     assert len(lines) == 10, lines
     assert lines[-1].startswith("rendering: 100/100 img (100 %")
     assert "\r" not in "".join(lines)
+
+
+def test_keep_previous_holds_the_replaced_file_and_a_failed_write_touches_neither(tmp_path):
+    target, prev = tmp_path / "last.txt", tmp_path / "last.prev.txt"
+    write_text(target, "one")
+    replace_atomically(target, lambda tmp: Path(tmp).write_text("two"), keep_previous=prev)
+    assert (target.read_text(), prev.read_text()) == ("two", "one")
+
+    def broken(tmp):
+        raise RuntimeError("killed mid-write")
+
+    with pytest.raises(RuntimeError):
+        replace_atomically(target, broken, keep_previous=prev)
+    assert (target.read_text(), prev.read_text()) == ("two", "one")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.prev.txt", "last.txt"]

@@ -68,7 +68,8 @@ def uninterrupted(toy_train, tmp_path_factory):
     torch.set_flush_denormal(True)
     rows = []
     model = _model()
-    result = fit(model, CFG, toy_train, tmp_path_factory.mktemp("run_a"), SEED, checkpoint_extra=EXTRA, log=_recorder(rows))
+    result = fit(model, CFG, toy_train, tmp_path_factory.mktemp("run_a"), SEED, checkpoint_extra=EXTRA,
+                 log=_recorder(rows))
     return model, rows, result
 
 
@@ -149,7 +150,8 @@ def test_checkpoints_follow_the_wall_clock_interval_inside_epochs(toy_train, tmp
         now[0] = 10.0 * row["iteration"]
 
     cfg = TrainConfig(epochs=2, batch_size=2, iters_per_epoch=5, warmup_iters=2, checkpoint_every_s=25)
-    fit(_model(), cfg, toy_train, tmp_path, SEED, checkpoint_extra=EXTRA, log=ten_seconds_an_iteration, clock=lambda: now[0],
+    fit(_model(), cfg, toy_train, tmp_path, SEED, checkpoint_extra=EXTRA, log=ten_seconds_an_iteration,
+        clock=lambda: now[0],
         on_checkpoint=lambda info: saved.append((info["iteration"], info["epoch_iteration"], info["time"])))
     # 25 s after the start (t=0) -> after iteration 3; epoch end at 5; 25 s after that -> 8; epoch end at 10
     assert saved == [(3, 3, 30.0), (5, 0, 50.0), (8, 3, 80.0), (10, 0, 100.0)]

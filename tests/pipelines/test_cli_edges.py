@@ -64,7 +64,8 @@ def test_truncated_detector_checkpoint_with_a_good_previous_one_resumes_from_it(
         "coco": {"overall": None, "v_at_least_0.3": None}, "inference_ms_per_image": 0.0})
     out = tmp_path / "d"
     args = ["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(out), "--checkpoint-every-s", "0"]
-    assert detector_stage.main(args + ["--epochs", "1"]) == 0  # 3 iterations: last.pt after the 3rd, last.prev.pt after the 2nd
+    # 3 iterations: last.pt after the 3rd, last.prev.pt after the 2nd
+    assert detector_stage.main(args + ["--epochs", "1"]) == 0
     good = (out / "last.pt").read_bytes()
     (out / "last.pt").write_bytes(good[: len(good) // 3])
     capsys.readouterr()
@@ -78,11 +79,14 @@ def test_truncated_detector_checkpoint_with_a_good_previous_one_resumes_from_it(
     assert [line.split(",")[:2] for line in log[1:]] == [["1", "3"], ["2", "6"]]
 
 
-def test_negative_checkpoint_interval(tmp_path, capsys, tiny_dataset):
+@pytest.mark.parametrize("flag, value, fix", [("--checkpoint-every-s", "-5", "checkpoint_every_s must be >= 0"),
+                                              ("--checkpoint-every-s", "nan", "checkpoint_every_s must be >= 0"),
+                                              ("--epochs", "0", "epochs and batch_size must be >= 1")])
+def test_bad_training_length_or_checkpoint_interval(tmp_path, capsys, tiny_dataset, flag, value, fix):
     rc = detector_stage.main(["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(tmp_path / "d"),
-                              "--checkpoint-every-s", "-5"])
+                              flag, value])
     line = _one_error_line(capsys)
-    assert rc == 2 and "--checkpoint-every-s" in line and ">= 0" in line
+    assert rc == 2 and f"{flag} {value}" in line and fix in line
     assert not (tmp_path / "d").exists()
 
 
