@@ -1,5 +1,7 @@
 import json
 
+import numpy as np
+
 import pytest
 
 from control import experiments
@@ -100,3 +102,42 @@ def test_resume_from_a_folder_that_is_no_stage_folder_is_one_line(tmp_path, caps
     assert stage.main(["--preset", "smoke", "--resume", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"{tmp_path} is not a stage folder of `make rl` (no config.json)" in err[0]
+
+
+def test_the_same_seed_gives_the_same_first_epoch_of_make_rl_and_another_seed_other_scenes(tmp_path):
+    """`make rl` at the smoke preset (the real env with images, sync vectorisation), first stage, one
+    epoch: the same seed twice gives identical progress rows (timings aside), weights and replay; another
+    seed trains on other scenes."""
+    import csv
+
+    import torch
+
+    from control.agents.train import load_checkpoint
+    from control.experiments import stage_dir, train_curriculum
+
+    def run(root, seed):
+        train_curriculum("cam-static", "smoke", seed, root, stage="static-nodistr", progress=None, log=lambda s: None)
+        d = stage_dir(root, "cam-static", seed, "static-nodistr")
+        rows = list(csv.DictReader((d / "progress.csv").open()))
+        timing = {"wall_s", "collect_s", "update_s", "eval_s", "train_wall_s"}
+        return [{k: v for k, v in r.items() if k not in timing} for r in rows], load_checkpoint(d / "checkpoint.pt")
+
+    rows_a, ck_a = run(tmp_path / "a", 0)
+    rows_b, ck_b = run(tmp_path / "b", 0)
+    rows_c, ck_c = run(tmp_path / "c", 1)
+    assert rows_a == rows_b and len(rows_a) == 1
+    for k, v in ck_a["agent"].items():
+        if isinstance(v, dict):
+            for name, t in v.items():
+                if isinstance(t, torch.Tensor):
+                    assert torch.equal(t, ck_b["agent"][k][name]), f"{k}.{name} differs between two runs of seed 0"
+    assert any(not torch.equal(t, ck_c["agent"]["actor"][n]) for n, t in ck_a["agent"]["actor"].items())
+
+    def first_observations(root, seed):
+        d = stage_dir(root, "cam-static", seed, "static-nodistr") / "replay"
+        chunk = torch.load(sorted(d.glob("chunk_*.pt"))[0], weights_only=True)
+        return chunk["arrays"]["obs"][:, 0].numpy()  # each training episode's first observation
+
+    a, b, c = (first_observations(tmp_path / r, s) for r, s in (("a", 0), ("b", 0), ("c", 1)))
+    np.testing.assert_array_equal(a, b)
+    assert not np.isclose(a[:, None], c[None]).all(axis=2).any(), "seeds 0 and 1 share a training scene"
