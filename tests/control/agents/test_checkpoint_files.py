@@ -60,8 +60,8 @@ def written(monkeypatch):
     log = []
     original = data.io.replace_atomically
 
-    def recording(path, write):
-        original(path, write)
+    def recording(path, write, *args, **kwargs):  # keep_previous and whatever else it takes
+        original(path, write, *args, **kwargs)
         log.append((Path(path).name, Path(path).stat().st_size))
 
     monkeypatch.setattr(data.io, "replace_atomically", recording)
