@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import functools
 import json
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -22,7 +22,8 @@ from control.agents import (
     AgentConfig, AgentConfigError, DDPGAgent, DDPGConfig, EpisodeReplay, HERConfig, LoopConfig, ObservationLayout,
     PrivilegedLayout, Trainer,
 )
-from control.agents.config import LEGACY_AGENT_CONFIG
+from control.agents.config import LEGACY_AGENT_CONFIG, to_dict
+from control.camera import CameraPolicy
 
 
 @dataclass(frozen=True)
@@ -30,7 +31,8 @@ class Stage:
     name: str
     env_id: str
     env_kwargs: dict = field(default_factory=dict)
-    camera_override: str | None = None
+    camera_override: CameraPolicy | None = None
+    """The stage's AgentConfig.camera_override (None: the architecture's camera policy)."""
     finetune: bool = False
     """A stage that starts from the previous stage's weights; it trains RLPreset.finetune_epochs."""
 
@@ -39,7 +41,8 @@ def _chain(active: bool, distractor_kwargs: dict | None = None) -> tuple[Stage, 
     """Paper curriculum: without distractors first (active cameras: static-camera pretraining
     first), then with distractors from those weights."""
     d = distractor_kwargs or {}
-    stages = [Stage("static-nodistr", "control.envs:OccludedPush-v0", camera_override="zero" if active else None)]
+    stages = [Stage("static-nodistr", "control.envs:OccludedPush-v0",
+                    camera_override=CameraPolicy.STATIC if active else None)]
     if active:
         stages.append(Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True))
     stages.append(Stage("distractors", "control.envs:OccludedPushDistractors-v0", d, finetune=True))
@@ -57,7 +60,7 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     "cam-active-abstr-vis": ("cam-active-abstr", _chain(True, {"visibility_reward": 0.25})),
     # ours: pretraining with a randomly moving camera instead of a still one (see README, camera switch)
     "cam-active-abstr-randpre": ("cam-active-abstr", (
-        Stage("random-nodistr", "control.envs:OccludedPush-v0", camera_override="random"),
+        Stage("random-nodistr", "control.envs:OccludedPush-v0", camera_override=CameraPolicy.RANDOM),
         Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True),
         Stage("distractors", "control.envs:OccludedPushDistractors-v0", finetune=True))),
     # Fig. 2a: the active camera without distractors from scratch (no static-camera pretraining)
@@ -184,8 +187,12 @@ def _tuples(d: dict) -> dict:
 
 
 def agent_config_of(record: dict) -> AgentConfig:
-    """The AgentConfig of a checkpoint's record; fields it predates take the values they had then."""
-    return AgentConfig(**{**LEGACY_AGENT_CONFIG, **_tuples(record)})
+    """The AgentConfig of a checkpoint's record; fields it predates take the values they had then, and
+    the first wave's camera names ('zero') read as today's CameraPolicy (control.camera.LEGACY_NAMES)."""
+    fields_ = {**LEGACY_AGENT_CONFIG, **_tuples(record)}
+    fields_["camera_override"] = CameraPolicy.parse(fields_.get("camera_override"), name="camera_override",
+                                                    optional=True, legacy=True, error=AgentConfigError)
+    return AgentConfig(**fields_)
 
 
 def make_agent(agent_cfg: AgentConfig, ddpg_cfg: DDPGConfig, env, seed: int = 0) -> DDPGAgent:
@@ -249,8 +256,8 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
     replay = EpisodeReplay(her_cfg, reward_env.config.max_episode_steps, space["observation"].shape[0],
                            space["desired_goal"].shape[0], reward_env.action_space.shape[0], image_shape,
                            ddpg_cfg.batch_size, privileged_dim=agent.dims.get("privileged", 0))
-    record = {"variant": variant, "stage": asdict(stage), "agent": asdict(agent_cfg), "ddpg": asdict(ddpg_cfg),
-              "her": asdict(her_cfg), "loop": asdict(loop_cfg), "seed": seed, **(record_extra or {})}
+    record = {"variant": variant, "stage": to_dict(stage), "agent": to_dict(agent_cfg), "ddpg": to_dict(ddpg_cfg),
+              "her": to_dict(her_cfg), "loop": to_dict(loop_cfg), "seed": seed, **(record_extra or {})}
     trainer = Trainer(make_env, (reward_env.compute_reward, reward_env.compute_terminated), agent, replay, loop_cfg,
                       run_dir, record, seed=seed)
     return trainer, record

@@ -19,11 +19,15 @@ import gymnasium as gym
 import numpy as np
 
 from control.agents import AgentConfigError
+from control.camera import CameraPolicy
 from control.evaluation import RecordingDetector, run_episode
 from perception.detector import SimulatedDetector
 
-MODES = {"still (as trained)": ("active", "zero"), "own camera head": ("active", None),
-         "uniform random camera": ("random", "zero")}
+#: label -> (the env's camera_mode, the agent's camera_override). The env executes what the agent gives
+#: (ACTIVE) or moves the camera at random itself (RANDOM, the agent's camera held still: STATIC).
+MODES = {"still (as trained)": (CameraPolicy.ACTIVE, CameraPolicy.STATIC),
+         "own camera head": (CameraPolicy.ACTIVE, None),
+         "uniform random camera": (CameraPolicy.RANDOM, CameraPolicy.STATIC)}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from control.agents.architectures import ARCHITECTURES
+from control.camera import CameraPolicy, to_plain
+
 
 class AgentConfigError(ValueError):
     """A learner configuration value is unknown, out of range or inconsistent."""
@@ -39,10 +42,14 @@ class PrivilegedLayout:
     rest: tuple[int, int]
 
 
+#: The camera policies that AgentConfig.camera_override may force (None: the architecture's).
+CAMERA_OVERRIDES = (CameraPolicy.STATIC, CameraPolicy.RANDOM)
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     architecture: str = "cam-active-abstr"
-    """One of control.agents.networks.ARCHITECTURES."""
+    """One of control.agents.architectures.ARCHITECTURES."""
     hidden: int = 64
     """Width of every fully connected layer (paper: 64)."""
     n_layers: int = 3
@@ -70,18 +77,18 @@ class AgentConfig:
     critic: str = "symmetric"
     """'symmetric' (the paper: the critic sees what the actor sees, image included); 'privileged'
     (asymmetric: the critic sees simulator truth, no image, see PrivilegedLayout)."""
-    camera_override: str | None = None
-    """None: the architecture decides; 'zero': camera action forced to zero (the curriculum's
-    static-camera pretraining of an active agent); 'random': the executed camera action is uniform
-    random while the (unused) camera head is held near zero by the action L2 (ours: pretraining that
-    shows the hand and the critic a moving camera, and hands over a camera head that keeps still).
-    With 'zero' the camera head's output is zeroed inside the actor and exploration is added after
-    it, as in the original: random exploration steps do move the camera, so the critic learns what
-    camera actions do, and the action L2 keeps the unused head near zero for the switch."""
+    camera_override: CameraPolicy | None = None
+    """None: the architecture decides (ArchSpec.camera); CameraPolicy.STATIC ('static'): camera action
+    forced to zero (the curriculum's static-camera pretraining of an active agent); RANDOM ('random'):
+    the executed camera action is uniform random while the (unused) camera head is held near zero by the
+    action L2 (ours: pretraining that shows the hand and the critic a moving camera, and hands over a
+    camera head that keeps still). With STATIC the camera head's output is zeroed inside the actor and
+    exploration is added after it, as in the original: random exploration steps do move the camera, so
+    the critic learns what camera actions do, and the action L2 keeps the unused head near zero for the
+    switch. A string value is taken and stored as the enum; the first wave's checkpoints say 'zero'
+    (experiments.agent_config_of maps it when reading)."""
 
     def __post_init__(self) -> None:
-        from control.agents.networks import ARCHITECTURES
-
         if self.architecture not in ARCHITECTURES:
             raise AgentConfigError(f"unknown architecture {self.architecture!r}; choose one of {sorted(ARCHITECTURES)}")
         if self.hidden < 1 or self.n_layers < 1:
@@ -94,8 +101,9 @@ class AgentConfig:
             raise AgentConfigError(f"weight_init must be 'original' or 'torch', got {self.weight_init!r}")
         if self.critic not in ("symmetric", "privileged"):
             raise AgentConfigError(f"critic must be 'symmetric' or 'privileged', got {self.critic!r}")
-        if self.camera_override not in (None, "zero", "random"):
-            raise AgentConfigError(f"camera_override must be None, 'zero' or 'random', got {self.camera_override!r}")
+        override = CameraPolicy.parse(self.camera_override, name="camera_override", allowed=CAMERA_OVERRIDES,
+                                      optional=True, error=AgentConfigError)
+        object.__setattr__(self, "camera_override", override)
 
 
 #: AgentConfig fields that checkpoints written before they existed were trained with.
@@ -160,4 +168,6 @@ class HERConfig:
 
 
 def to_dict(cfg) -> dict:
-    return asdict(cfg)
+    """A config as plain data (a CameraPolicy as its string): for JSON and for checkpoints, which torch
+    loads weights-only."""
+    return to_plain(asdict(cfg))

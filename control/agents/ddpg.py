@@ -5,14 +5,17 @@ epsilon-random + Gaussian exploration, running normalisation of the vector featu
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict
 
 import numpy as np
 import torch
 
-from control.agents.config import AgentConfig, AgentConfigError, DDPGConfig, ObservationLayout, PrivilegedLayout
-from control.agents.networks import ARCHITECTURES, Actor, Critic, feature_dim, privileged_features, vector_features
+from control.agents.architectures import ARCHITECTURES
+from control.agents.config import (
+    AgentConfig, AgentConfigError, DDPGConfig, ObservationLayout, PrivilegedLayout, to_dict,
+)
+from control.agents.networks import Actor, Critic, feature_dim, privileged_features, vector_features
 from control.agents.replay import Batch, Normalizer
+from control.camera import CameraPolicy
 
 
 #: What a checkpoint written before these identity fields existed was (this project's first wave).
@@ -97,8 +100,9 @@ class DDPGAgent:
         return torch.as_tensor(image)
 
     @property
-    def camera_mode(self) -> str:
-        return self.cfg.camera_override or self.spec.camera
+    def camera_policy(self) -> CameraPolicy:
+        """Who moves the camera: the config's override, else the architecture's."""
+        return self.spec.camera if self.cfg.camera_override is None else self.cfg.camera_override
 
     def _assemble(self, grip_pre: torch.Tensor, cam_pre: torch.Tensor | None, camera_fill: torch.Tensor | None) -> torch.Tensor:
         """The env's action from the heads' pre-tanh outputs and the camera policy."""
@@ -109,9 +113,9 @@ class DDPGAgent:
         c0, c1 = self.layout.camera_action
         parts = torch.zeros(B, A)
         parts = parts.index_copy(1, torch.arange(g0, g1), torch.tanh(grip_pre))
-        if self.camera_mode == "learned" and cam_pre is not None:
+        if self.camera_policy is CameraPolicy.ACTIVE and cam_pre is not None:
             cam = torch.tanh(cam_pre)
-        elif self.camera_mode == "random" and camera_fill is not None:
+        elif self.camera_policy is CameraPolicy.RANDOM and camera_fill is not None:
             cam = camera_fill
         else:
             cam = torch.zeros(B, c1 - c0)
@@ -124,7 +128,7 @@ class DDPGAgent:
         return torch.cat(sq, dim=-1).mean()
 
     def _random_camera(self, n: int) -> torch.Tensor | None:
-        if self.camera_mode != "random":
+        if self.camera_policy is not CameraPolicy.RANDOM:
             return None
         c0, c1 = self.layout.camera_action
         return torch.as_tensor(self.rng.uniform(-1, 1, (n, c1 - c0)), dtype=torch.float32)
@@ -146,9 +150,9 @@ class DDPGAgent:
             rand = self.rng.uniform(size=len(a)) < self.ddpg.random_eps
             a[rand] = self.rng.uniform(-1, 1, size=(int(rand.sum()), a.shape[1]))
             # A static-camera architecture never moves its camera. Static-camera pretraining of an active
-            # agent (camera_override='zero') zeroes the camera inside the actor and explores after
+            # agent (camera_override=STATIC) zeroes the camera inside the actor and explores after
             # that, as the original did: exploration moves the camera and the critic learns camera actions.
-            if self.spec.camera == "zero" and self.layout is not None:
+            if self.spec.camera is CameraPolicy.STATIC and self.layout is not None:
                 a[:, self.layout.camera_action[0] : self.layout.camera_action[1]] = 0.0
         return a
 
@@ -185,7 +189,7 @@ class DDPGAgent:
         self.actor.train()
         g, c = self.actor(vec, img)
         camera_fill = None
-        if self.camera_mode == "random" and self.layout is not None:
+        if self.camera_policy is CameraPolicy.RANDOM and self.layout is not None:
             camera_fill = action[:, self.layout.camera_action[0] : self.layout.camera_action[1]]  # what was executed
         pi = self._assemble(g, c, camera_fill)
         actor_loss = -self.critic(c_vec, c_img, pi, embedding=self._actor_loss_embedding(embedding)).mean() \
@@ -231,7 +235,7 @@ class DDPGAgent:
                 "image_merge": self.cfg.image_merge, "camera_in_features": self.cfg.camera_in_features}
 
     def state_dict(self, optimizers: bool = True) -> dict:
-        s = {"identity": self.identity(), "agent_config": asdict(self.cfg), "ddpg_config": asdict(self.ddpg),
+        s = {"identity": self.identity(), "agent_config": to_dict(self.cfg), "ddpg_config": to_dict(self.ddpg),
              "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
              "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
              "normalizer": self.normalizer.state(), "updates": self.updates}

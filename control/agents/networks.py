@@ -1,5 +1,6 @@
 """Actor and critic networks of the paper (Sec. 3, Fig. 1), split into a features function,
-an image encoder and heads, so that a new architecture is one entry in ``ARCHITECTURES``.
+an image encoder and heads, so that a new architecture is one entry in ``ARCHITECTURES``
+(control/agents/architectures.py, plain data).
 
 Vector features are computed from (observation, goal) inside the agent, never stored baked in,
 so HER relabelling is correct by construction (docs/design.md):
@@ -9,39 +10,11 @@ so HER relabelling is correct by construction (docs/design.md):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import nn
 
+from control.agents.architectures import ArchSpec
 from control.agents.config import AgentConfig, ObservationLayout, PrivilegedLayout
-
-
-@dataclass(frozen=True)
-class ArchSpec:
-    features: str
-    """'object_centric', 'absolute', 'no_estimate' or 'plain'."""
-    image: bool
-    """Does the network see the image at all (actor and critic)?"""
-    actor: str
-    """'full': image embedding added to the trunk, both heads see it; 'abstr': the gripper head
-    sees the vector trunk only, the camera head trunk + image; 'gripper': one gripper head
-    (trunk + image if image); 'plain': one head for the whole action."""
-    camera: str
-    """'learned', 'zero' (static camera) or 'random' (uniform random executed camera action)."""
-
-
-ARCHITECTURES: dict[str, ArchSpec] = {
-    "cam-active-full": ArchSpec("object_centric", True, "full", "learned"),
-    "cam-active-abstr": ArchSpec("object_centric", True, "abstr", "learned"),
-    "cam-static": ArchSpec("object_centric", True, "gripper", "zero"),
-    "cam-static-absolute": ArchSpec("absolute", True, "gripper", "zero"),
-    "cam-static-image": ArchSpec("no_estimate", True, "gripper", "zero"),
-    "cam-random": ArchSpec("object_centric", True, "gripper", "random"),
-    # beyond the paper: no image, one MLP (the learner's proof on state, or any goal env)
-    "state": ArchSpec("object_centric", False, "plain", "learned"),
-    "state-plain": ArchSpec("plain", False, "plain", "learned"),
-}
 
 
 def vector_features(kind: str, obs: torch.Tensor, goal: torch.Tensor, layout: ObservationLayout | None,

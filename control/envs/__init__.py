@@ -1,5 +1,6 @@
-"""Registered gymnasium ids of the paper's settings. The camera mode ('static', 'active',
-'random'), the detector and every number are keyword arguments of ``gymnasium.make``:
+"""Registered gymnasium ids of the paper's settings. The camera mode (a control.camera.CameraPolicy
+or its value: 'static', 'active', 'random'), the detector and every number are keyword arguments of
+``gymnasium.make``:
 
     gymnasium.make("OccludedPushDistractors-v0", camera_mode="static", detector=my_detector)
 """

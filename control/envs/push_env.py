@@ -15,12 +15,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from control.camera import CAMERA_POLICIES, CameraPolicy
 from control.sim import ConfigError, WorldConfig, sample_scene
 from perception.boxes import box_centre
 from perception.camera import lift_to_plane
 from perception.detector import Detection, Detector, Frame, SimulatedDetector
 
-CAMERA_MODES = ("static", "active", "random")
+#: The camera modes' values (control.camera.CameraPolicy): ('static', 'active', 'random').
+CAMERA_MODES = CAMERA_POLICIES
 
 #: Layout of the ``observation`` vector.
 OBSERVATION_FIELDS = ("gripper_x", "gripper_y", "cube_est_x", "cube_est_y", "camera_x", "camera_y", "detected")
@@ -47,9 +49,10 @@ class PushEnvConfig:
     privileged_state: bool = False
     """Add the ``privileged`` observation (simulator truth, see privileged_fields) for an asymmetric
     critic; the policy never reads it."""
-    camera_mode: str = "active"
-    """'static': camera action ignored (zero); 'active': executed as given; 'random': the
-    executed camera action is uniform in [-1, 1]^2 whatever the agent outputs."""
+    camera_mode: CameraPolicy = CameraPolicy.ACTIVE
+    """control.camera.CameraPolicy, or its value: STATIC ('static'): camera action ignored (zero);
+    ACTIVE ('active'): executed as given; RANDOM ('random'): the executed camera action is uniform in
+    [-1, 1]^2 whatever the agent outputs. Stored as the enum (a str: JSON writes 'active')."""
     max_episode_steps: int = 20
     """Time-out: truncation, not termination (bootstrap)."""
     success_radius_m: float = 0.02
@@ -68,8 +71,8 @@ class PushEnvConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.world, WorldConfig):
             raise ConfigError("world must be a WorldConfig")
-        if self.camera_mode not in CAMERA_MODES:
-            raise ConfigError(f"camera_mode must be one of {CAMERA_MODES}, got {self.camera_mode!r}")
+        object.__setattr__(self, "camera_mode",
+                           CameraPolicy.parse(self.camera_mode, name="camera_mode", error=ConfigError))
         if self.max_episode_steps < 1:
             raise ConfigError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
         if not self.success_radius_m > 0:
@@ -162,9 +165,9 @@ class OccludedPushEnv(gym.Env):
 
     def step(self, action):
         a = self._validate_action(action)
-        if self.config.camera_mode == "static":
+        if self.config.camera_mode is CameraPolicy.STATIC:
             cam = np.zeros(2)
-        elif self.config.camera_mode == "random":
+        elif self.config.camera_mode is CameraPolicy.RANDOM:
             cam = self.np_random.uniform(-1.0, 1.0, size=2)
         else:
             cam = a[2:]

@@ -3,6 +3,7 @@ import json
 import pytest
 
 from control import experiments
+from control.camera import CameraPolicy
 from pipelines import rl as stage
 
 
@@ -17,7 +18,8 @@ def test_every_variant_builds_its_first_stage(tmp_path):
         assert record["agent"]["architecture"] == arch
         if variant == "cam-active-abstr":
             assert [s.name for s in stages] == ["static-nodistr", "active-nodistr", "distractors"]
-            assert trainer.agent.camera_mode == "zero"  # static-camera pretraining of the active agent
+            assert trainer.agent.camera_policy is CameraPolicy.STATIC  # static-camera pretraining of the active agent
+            assert record["stage"]["camera_override"] == "static" and type(record["stage"]["camera_override"]) is str
         if variant == "cam-active-abstr-vis":
             assert stages[-1].env_kwargs["visibility_reward"] == 0.25
 

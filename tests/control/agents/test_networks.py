@@ -4,6 +4,7 @@ import torch
 
 from control.agents import ARCHITECTURES, AgentConfig, AgentConfigError, DDPGAgent, DDPGConfig, ObservationLayout
 from control.agents.networks import vector_features
+from control.camera import CameraPolicy
 
 LAYOUT = ObservationLayout()
 
@@ -67,15 +68,15 @@ def test_camera_policies_static_random_and_override():
     assert np.all(static[:, 2:] == 0)
     rand = _agent("cam-random").act(obs, goal, img, explore=False)
     assert rand[:, 2:].std() > 0.4  # uniform in [-1, 1]: std 0.577
-    zero = _agent("cam-active-abstr", camera_override="zero")
+    zero = _agent("cam-active-abstr", camera_override=CameraPolicy.STATIC)
     assert np.all(zero.act(obs, goal, img, explore=False)[:, 2:] == 0)  # the camera is still when acting
 
 
 def test_static_pretraining_explores_the_camera_as_the_original():
-    """camera_override='zero' zeroes the camera inside the actor; exploration comes after, so the
+    """camera_override=STATIC zeroes the camera inside the actor; exploration comes after, so the
     random steps move the camera (the critic learns camera actions) and the rest carry only noise."""
     obs, goal, img = _inputs(2000)
-    agent = _agent("cam-active-abstr", camera_override="zero")
+    agent = _agent("cam-active-abstr", camera_override=CameraPolicy.STATIC)
     cam = agent.act(obs, goal, img, explore=True)[:, 2:]
     moved = np.abs(cam).max(axis=1) > 5 * agent.ddpg.noise_std
     assert 0.15 < moved.mean() < 0.25  # the random_eps = 0.2 uniform steps
@@ -130,7 +131,7 @@ def test_camera_xy_in_the_features_is_a_setting():
 
 def test_random_camera_override_moves_the_camera_at_random_and_holds_the_head_near_zero():
     obs, goal, img = _inputs(200)
-    agent = _agent("cam-active-abstr", camera_override="random")
+    agent = _agent("cam-active-abstr", camera_override=CameraPolicy.RANDOM)
     a = agent.act(obs, goal, img, explore=False)
     assert a[:, 2:].std() > 0.4  # executed camera: uniform in [-1, 1]
     grip, cam = torch.zeros(3, 2), torch.full((3, 2), 2.0)
@@ -138,7 +139,8 @@ def test_random_camera_override_moves_the_camera_at_random_and_holds_the_head_ne
     learned = _agent("cam-active-abstr")
     assert float(learned._pretanh_l2(grip, cam)) == pytest.approx(2.0)
     # the unused head of static pretraining is held near zero too (it keeps the camera still at the switch)
-    assert float(_agent("cam-active-abstr", camera_override="zero")._pretanh_l2(grip, cam)) == pytest.approx(2.0)
+    static_pretraining = _agent("cam-active-abstr", camera_override=CameraPolicy.STATIC)
+    assert float(static_pretraining._pretanh_l2(grip, cam)) == pytest.approx(2.0)
     with pytest.raises(AgentConfigError, match="camera_override"):
         AgentConfig(camera_override="wiggle")
 
