@@ -12,8 +12,8 @@ import time
 import numpy as np
 import torch
 
+from perception.detector_stage import DETECTOR_PRESETS
 from perception.frcnn import FasterRCNNDetector, build_model
-from pipelines.detector import PRESET_CONFIGS
 
 
 def time_model(det: FasterRCNNDetector, images: np.ndarray) -> float:
@@ -34,7 +34,7 @@ def main() -> None:
     images = np.random.default_rng(0).integers(0, 255, (args.images, 64, 64, 3), dtype=np.uint8)
     results = {}
     for name in ("cpu", "paper"):
-        cfg = PRESET_CONFIGS[name].model
+        cfg = DETECTOR_PRESETS[name].model
         if name == "cpu" and args.checkpoint:
             det = FasterRCNNDetector.from_checkpoint(args.checkpoint)
         else:

@@ -43,7 +43,7 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
     from control.agents.train import load_checkpoint as load_rl_checkpoint
     from data.generate import open_dataset
     from perception.detector import Detection, Frame, SimulatedDetectorParams
-    from pipelines.detector import PRESET_CONFIGS as DETECTOR_PRESETS
+    from perception.detector_stage import DETECTOR_PRESETS
     from control.evaluation import detectors_for
     from control.experiments import VARIANTS, load_policy, stage_dir
 
@@ -159,6 +159,37 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
     return checked
 
 
+def _detector_stage(preset: str, out: Path) -> int:
+    """`make detector` at ``preset`` with its defaults (seed 0, 2 threads): 0, 2 (an error a user can fix,
+    one line) or 3 (training diverged)."""
+    import torch
+
+    from data.generate import DatasetError, open_dataset
+    from perception.detector_stage import (
+        DetectorStageError, headline_metrics, resolve_detector_preset, train_and_calibrate,
+    )
+    from perception.detector_train import NonFiniteLossError
+    from perception.frcnn import WeightsError
+
+    warn = lambda line: print(f"warning: {line}", file=sys.stderr)  # noqa: E731
+    try:
+        cfg = resolve_detector_preset(preset, seed=0, warn=warn)
+        torch.set_num_threads(2)
+        dataset_root = artifacts_dir(cfg.dataset_preset) / "dataset"
+        manifest = open_dataset(dataset_root, image_size_px=cfg.model.image_size_px)
+        result = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, dataset_root, manifest, out, 0,
+                                     preset_name=preset, warn=warn, progress=progress)
+    except (DetectorStageError, DatasetError, WeightsError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except NonFiniteLossError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    print(json.dumps(headline_metrics(result), indent=1))
+    print(f"done: {out}/metrics.json, calibration.json, detection_rate_vs_v.png, predictions.png")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=PRESETS, default="cpu")
@@ -166,9 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--check", action="store_true", help="verify every stage's products at the end")
     args = p.parse_args(argv)
-    # pipelines.detector has no library fit() yet (being refactored into one): its main() stays the call here
-    from pipelines import detector
-    from pipelines.detector import PRESET_CONFIGS as DETECTOR_PRESETS
+    from perception.detector_stage import DETECTOR_PRESETS
 
     t0 = time.time()
     stamp = lambda name: print(f"\n########## {name} ({args.preset} preset, {(time.time() - t0) / 60:.1f} min)", flush=True)
@@ -185,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     if (det / "metrics.json").exists() and (det / "metrics.json").stat().st_mtime >= (det / "last.pt").stat().st_mtime:
         print(f"detector already trained and evaluated ({det}); skipping")
     else:
-        rc = detector.main(["--preset", args.preset])
+        rc = _detector_stage(args.preset, det)
         if rc:
             return rc
     stamp("3/4 rl + 4/4 eval-real-detector")

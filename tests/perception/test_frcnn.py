@@ -38,15 +38,15 @@ def _one_step(cfg):
 
 @pytest.mark.parametrize("preset", ["smoke", "cpu"])
 def test_presets_build_and_take_a_training_step(preset):
-    from pipelines.detector import PRESET_CONFIGS
+    from perception.detector_stage import DETECTOR_PRESETS
 
-    _one_step(PRESET_CONFIGS[preset].model)
+    _one_step(DETECTOR_PRESETS[preset].model)
 
 
 def test_paper_preset_resnet101_builds_and_takes_a_training_step():
-    from pipelines.detector import PRESET_CONFIGS
+    from perception.detector_stage import DETECTOR_PRESETS
 
-    cfg = PRESET_CONFIGS["paper"].model
+    cfg = DETECTOR_PRESETS["paper"].model
     assert cfg.backbone == "resnet101" and cfg.internal_size_px == 256
     model = _one_step(cfg)
     # anchors of 4 / 8 / 16 px at 64 px are 16 / 32 / 64 at the internal 256 px

@@ -60,7 +60,9 @@ def test_truncated_detector_checkpoint_on_resume(tmp_path, capsys, tiny_dataset)
 
 def test_truncated_detector_checkpoint_with_a_good_previous_one_resumes_from_it(tmp_path, capsys, tiny_dataset,
                                                                                monkeypatch):
-    monkeypatch.setattr(detector_stage, "evaluate_and_calibrate", lambda *a, **k: {
+    from perception import detector_stage as stage_library
+
+    monkeypatch.setattr(stage_library, "evaluate_and_calibrate", lambda *a, **k: {
         "coco": {"overall": None, "v_at_least_0.3": None}, "inference_ms_per_image": 0.0})
     out = tmp_path / "d"
     args = ["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(out), "--checkpoint-every-s", "0"]

@@ -14,11 +14,7 @@ SHARED = ("pipelines.common",)
 
 #: (importer, imported) -> why it is still allowed. Each entry must still be needed (see
 #: test_every_exemption_is_still_needed), so remove it with the code that needed it.
-EXEMPTIONS = {
-    ("pipelines.pipeline", "pipelines.detector"):
-        "the detector stage is still called through pipelines.detector.main (and its PRESET_CONFIGS give the "
-        "dataset preset) until the detector pipeline's library fit() lands; then import that instead",
-}
+EXEMPTIONS: dict[tuple[str, str], str] = {}
 
 
 def module_name(path: Path) -> str:
@@ -94,3 +90,10 @@ def test_the_check_sees_imports_inside_functions_and_from_package_imports(tmp_pa
     found = pipeline_violations({"pipelines.probe": probe})
     assert set(found) == {("pipelines.probe", m) for m in
                           ("pipelines.rl", "pipelines.paper", "pipelines.dataset", "pipelines.eval_real_detector")}
+
+
+def test_perception_imports_nothing_of_control_and_of_data_only_data_io():
+    """docs/design.md: perception sees, so it never imports control/; every file write goes through data.io."""
+    bad = sorted((module_name(p), m) for p in (REPO / "perception").rglob("*.py") for m in imported_modules(p)
+                 if m.split(".")[0] == "control" or (m.split(".")[0] == "data" and m != "data.io"))
+    assert not bad, bad

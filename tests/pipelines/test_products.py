@@ -16,11 +16,11 @@ from control.evaluation import EVAL_PRESETS
 from control.experiments import VARIANTS, stage_dir
 from control.paper import run_paper
 from pipelines import dataset as dataset_stage
-from pipelines import detector as detector_stage
+from perception.detector_stage import DETECTOR_PRESETS
 from pipelines import eval_real_detector, paper, pipeline, rl
 
 PRESET, VARIANT, SEED = "smoke", "cam-static", 0
-MODULES = (pipeline, rl, eval_real_detector, paper, detector_stage, dataset_stage)
+MODULES = (pipeline, rl, eval_real_detector, paper, dataset_stage)
 
 
 def _point_artifacts_at(mp, root):
@@ -29,11 +29,12 @@ def _point_artifacts_at(mp, root):
 
 
 def _save_detector(path, cfg):
+    from data.io import save_torch
     from perception.frcnn import build_model
 
     torch.manual_seed(0)
-    detector_stage.save_checkpoint(path, {"model": build_model(cfg).state_dict(), "epoch": 1, "iteration": 1,
-                                          "model_config": cfg.to_dict(), "train_config": {}, "init": None})
+    save_torch(path, {"model": build_model(cfg).state_dict(), "epoch": 1, "iteration": 1,
+                      "model_config": cfg.to_dict(), "train_config": {}, "init": None})
 
 
 @pytest.fixture(scope="session")
@@ -47,15 +48,15 @@ def products(tmp_path_factory):
         _point_artifacts_at(mp, root)
         # dataset (by hand: a few images)
         ds_cfg = DatasetConfig(n_train=2, n_val=2)
-        ds = root / detector_stage.PRESET_CONFIGS[PRESET].dataset_preset / "dataset"
+        ds = root / DETECTOR_PRESETS[PRESET].dataset_preset / "dataset"
         generate(ds_cfg, ds, workers=1)
         finalize(ds_cfg, ds, {})
         # detector (by hand: untrained, in `make detector`'s format)
         det = root / PRESET / "detector"
-        _save_detector(det / "last.pt", detector_stage.PRESET_CONFIGS[PRESET].model)
+        _save_detector(det / "last.pt", DETECTOR_PRESETS[PRESET].model)
         (det / "metrics.json").write_text(json.dumps({
             "coco": {"overall": {"AP": 0.0, "AP50": 0.0, "AP75": 0.0, "n_images": 2}},
-            "score_threshold": detector_stage.PRESET_CONFIGS[PRESET].score_threshold}))
+            "score_threshold": DETECTOR_PRESETS[PRESET].score_threshold}))
         SimulatedDetectorParams().to_json(det / "calibration.json")
         # rl, eval-real-detector, Table 1 and Fig. 2: the stages themselves
         assert rl.main(["--preset", PRESET, "--variant", VARIANT, "--seed", str(SEED), "--epochs", "1"]) == 0
@@ -73,7 +74,7 @@ def artifacts(products, tmp_path, monkeypatch):
     shutil.copytree(products, root)
     _point_artifacts_at(monkeypatch, root)
     monkeypatch.setattr(pipeline, "build_dataset", lambda *a, **k: {})
-    monkeypatch.setattr(detector_stage, "main", lambda argv: 0)
+    monkeypatch.setattr(pipeline, "_detector_stage", lambda preset, out: 0)
     monkeypatch.setattr(pipeline, "run_paper", lambda *a, **k: root / PRESET / "paper")
     return root / PRESET
 
@@ -114,7 +115,7 @@ def _detector_for_32px(root):
     from dataclasses import replace
 
     path = root / "detector" / "last.pt"
-    _save_detector(path, replace(detector_stage.PRESET_CONFIGS[PRESET].model, image_size_px=32))
+    _save_detector(path, replace(DETECTOR_PRESETS[PRESET].model, image_size_px=32))
     return path
 
 

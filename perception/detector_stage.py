@@ -1,0 +1,362 @@
+"""The detector stage of the paper's chain as one typed call: the presets, the configuration a command line's
+overrides give, then `train_and_calibrate` (build, resume or init, fit, evaluate with pycocotools overall and
+by visibility, calibrate the simulated detector, plot, metrics.json).
+
+The caller opens the dataset (`data.generate.open_dataset`, which checks the image size against
+``model_cfg.image_size_px``) and passes its manifest in; progress bars are injected (``progress``), so this
+module imports nothing from control/ or pipelines/, and of data/ only data.io.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from data.io import replace_atomically, repo_relative, run_info, write_bytes, write_json
+from perception.coco_data import CocoCubeDataset
+from perception.detector_train import (
+    VISIBILITY_BINS, TrainConfig, calibrate, coco_ap, fit, iterations_per_epoch, latest_checkpoint,
+    per_image_outcomes, predict, rate_by_visibility,
+)
+from perception.frcnn import (
+    DetectorModelConfig, WeightsError, build_model, detectron2_model_config, is_detectron2_file, load_pretrained,
+    read_weights_file, torchvision_coco_resnet50_state,
+)
+
+#: Lifting plane: the env's default (cube mid-height above the table top), see control.envs.
+LIFT_PLANE_ABOVE_TABLE_M = 0.03
+
+#: progress(total, desc, initial=..., unit=...) -> a bar with update(k), set_postfix(**kw), close() and
+#: the context-manager protocol (tqdm's surface; pipelines.common.progress is one).
+ProgressFactory = Callable[..., object]
+
+
+class DetectorStageError(ValueError):
+    """Something the user can fix before the detector stage can run: an empty training split, a checkpoint
+    of another model configuration, --eval-only without a checkpoint. The message names the fix."""
+
+
+class DetectorSettingError(DetectorStageError):
+    """A command-line override the preset cannot take; the message names the flag, the value and the fix."""
+
+
+@dataclass(frozen=True)
+class DetectorPreset:
+    model: DetectorModelConfig
+    train: TrainConfig
+    score_threshold: float
+    dataset_preset: str
+    """The dataset preset it trains on (artifacts/<dataset_preset>/dataset)."""
+
+
+LEAN = dict(box_batch_size_per_image=32, rpn_post_nms_top_n_train=100)
+DETECTOR_PRESETS = {
+    "smoke": DetectorPreset(
+        DetectorModelConfig(backbone="resnet18", input_scale=1, box_head_dim=128, **LEAN),
+        TrainConfig(epochs=2, batch_size=8, iters_per_epoch=3, warmup_iters=2),
+        score_threshold=0.5, dataset_preset="smoke"),
+    # The strongest this 2-core machine trains in under an hour: ResNet-18 FPN from scratch at
+    # 2x (128 px), a narrow box head, AdamW + cosine (9 images/s measured here).
+    "cpu": DetectorPreset(
+        DetectorModelConfig(backbone="resnet18", input_scale=2, box_head_dim=256, **LEAN),
+        TrainConfig(epochs=3, batch_size=16, lr=1e-3, warmup_iters=200),
+        score_threshold=0.9, dataset_preset="cpu"),
+    # The paper: ResNet-101 FPN, COCO init, 64 px upscaled x4, anchors 4/8/16 px at 64 px (and two
+    # larger levels for the FPN's 5 maps), 5 epochs heads-only at 1e-3 then all layers to epoch 10
+    # at 1e-4, 100 steps of 16 images per epoch, flips; detection threshold 0.98.
+    "paper": DetectorPreset(
+        DetectorModelConfig(backbone="resnet101", input_scale=4, pretrained=True, trainable_backbone_layers=5),
+        TrainConfig(epochs=10, batch_size=16, optimizer="sgd", lr=1e-3, schedule="step", heads_only_epochs=5,
+                    lr_after_heads=1e-4, iters_per_epoch=100, warmup_iters=100),
+        score_threshold=0.98, dataset_preset="paper"),
+}
+
+
+def _warn_to_stderr(line: str) -> None:
+    print(f"warning: {line}", file=sys.stderr)
+
+
+def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None = None, weights: Path | None = None,
+                            torchvision_coco: bool = False, epochs: int | None = None,
+                            checkpoint_every_s: float | None = None, score_threshold: float | None = None,
+                            warn: Callable[[str], None] | None = _warn_to_stderr) -> DetectorPreset:
+    """The preset ``preset`` (a key of DETECTOR_PRESETS) changed by a command line's overrides, as `make
+    detector` trains it: ``seed`` into the training config; ``backbone``; init weights (``weights``, a local
+    torchvision .pth or detectron2 .pkl, or ``torchvision_coco``) make the model pretrained with torchvision's
+    1024-wide box head (and a .pkl the detectron2 stem and pixel normalisation), none make it train from
+    scratch with no heads-only epochs; ``epochs``, ``checkpoint_every_s``, ``score_threshold``. The paper
+    preset without init weights trains from scratch: one line to ``warn``. Raises DetectorSettingError
+    naming the flag and value (an unknown preset or backbone, epochs < 1, a negative or NaN interval)."""
+    if preset not in DETECTOR_PRESETS:
+        raise DetectorSettingError(
+            f"--preset {preset}: unknown detector preset; choose one of {sorted(DETECTOR_PRESETS)}")
+    base = DETECTOR_PRESETS[preset]
+    model_cfg, train_cfg = base.model, replace(base.train, seed=seed)
+    if backbone:
+        try:
+            model_cfg = replace(model_cfg, backbone=backbone)
+        except ValueError as e:
+            raise DetectorSettingError(f"--backbone: {e}") from None
+    pretrained = bool(weights or torchvision_coco)
+    if pretrained:
+        # torchvision's 1024-wide box head, so a COCO detection file fills it too
+        model_cfg = replace(model_cfg, box_head_dim=1024)
+    if pretrained != model_cfg.pretrained:
+        model_cfg = replace(model_cfg, pretrained=pretrained)
+        if not pretrained:
+            train_cfg = replace(train_cfg, heads_only_epochs=0)
+    if preset == "paper" and not pretrained and warn:
+        warn("the paper preset's init is a COCO-pretrained ResNet-101 FPN; without --weights it trains "
+             "from scratch (see README, 'Detector weights')")
+    if weights and is_detectron2_file(weights):
+        model_cfg = detectron2_model_config(model_cfg)
+    for flag, field, value in (("--epochs", "epochs", epochs),
+                               ("--checkpoint-every-s", "checkpoint_every_s", checkpoint_every_s)):
+        if value is not None:
+            try:
+                train_cfg = replace(train_cfg, **{field: value})
+            except ValueError as e:
+                raise DetectorSettingError(f"{flag} {value}: {e}") from None
+    threshold = score_threshold if score_threshold is not None else base.score_threshold
+    return DetectorPreset(model_cfg, train_cfg, threshold, base.dataset_preset)
+
+
+def init_weights(model, model_cfg: DetectorModelConfig, weights: Path | None = None,
+                 torchvision_coco: bool = False) -> dict | None:
+    """Load the init weights into ``model``: a local file (``weights``) or torchvision's COCO ResNet-50 FPN
+    (downloads). Returns what load_pretrained reports (None: trained from scratch). Raises WeightsError."""
+    if weights:
+        return load_pretrained(model, read_weights_file(weights), source=str(weights))
+    if torchvision_coco:
+        if model_cfg.backbone != "resnet50":
+            raise WeightsError("--torchvision-coco gives ResNet-50 FPN weights: use it with --backbone resnet50")
+        return load_pretrained(model, torchvision_coco_resnet50_state(), source="torchvision COCO_V1")
+    return None
+
+
+def table_top_z(manifest: dict) -> float:
+    """The table top's height in the world of a dataset (its dataset.json manifest)."""
+    w = manifest["config"]["world"]
+    return float(w["table_center_m"][2] + w["table_half_size_m"][2])
+
+
+class _NoProgress:
+    def update(self, k: int = 1) -> None:
+        pass
+
+    def set_postfix(self, *a, **k) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+
+def _bar(progress: ProgressFactory | None, total: int, desc: str, initial: int, unit: str):
+    return progress(total, desc, initial=initial, unit=unit) if progress else _NoProgress()
+
+
+def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, score_threshold: float,
+                        dataset_root: Path, manifest: dict, out: Path, seed: int, *, preset_name: str,
+                        weights: Path | None = None, torchvision_coco: bool = False, eval_only: bool = False,
+                        log: Callable[[str], None] = print, warn: Callable[[str], None] = _warn_to_stderr,
+                        progress: ProgressFactory | None = None) -> dict:
+    """`make detector` after its arguments: train the detector of ``model_cfg`` with ``train_cfg`` on the
+    dataset at ``dataset_root`` (already opened: ``manifest`` is its dataset.json, which gives the table
+    top for the lifting errors) into ``out``, resuming from its last.pt (or last.prev.pt, one line to
+    ``warn``) or, when there is none, from the init ``weights`` / ``torchvision_coco`` (see `init_weights`);
+    a finished run, or ``eval_only``, only evaluates the checkpoint. Then evaluate on the val split at
+    ``score_threshold``, calibrate the simulated detector (calibration.json), plot
+    (detection_rate_vs_v.png, predictions.png) and write metrics.json, which it returns.
+
+    Seeds torch's global RNG with ``seed`` (the model's initial weights and the proposal samplers draw from
+    it) and turns on flushing of denormal floats (they appear as the weights train and slow CPU kernels,
+    ~25 % measured here); the number of threads is the caller's. ``log``: the resume line; ``progress``:
+    bars for training and evaluation (None: none); TensorBoard scalars go to ``out``/tb.
+
+    Raises DetectorStageError (an empty training split, a checkpoint of another model configuration,
+    ``eval_only`` without a checkpoint), WeightsError (an unreadable checkpoint or init file, init weights of
+    another backbone), NonFiniteLossError (training diverged)."""
+    dataset_root, out = Path(dataset_root), Path(out)
+    torch.set_flush_denormal(True)
+    torch.manual_seed(seed)
+    train = CocoCubeDataset(dataset_root, "train")  # fit() draws the flips from (seed, epoch)
+    val = CocoCubeDataset(dataset_root, "val")
+    if len(train) == 0:
+        raise DetectorStageError(f"{dataset_root} has an empty training split; run `make dataset` with n_train > 0")
+    out.mkdir(parents=True, exist_ok=True)
+
+    model = build_model(model_cfg)
+    found = latest_checkpoint(out, warn=warn)
+    init_info = None
+    if found:
+        if found.state["model_config"] != model_cfg.to_dict():
+            raise DetectorStageError(
+                f"{found.path} was trained with another model configuration; use another --out or delete it")
+        init_info = found.state.get("init")
+        into = found.state.get("epoch_iteration", 0)
+        log(f"resuming {found.path}: {found.state['epoch']} of {train_cfg.epochs} epochs done"
+            + (f", {into} iterations into the next" if into else ""))
+    elif eval_only:
+        raise DetectorStageError(f"--eval-only needs {out / 'last.pt'}; train first with `make detector`")
+    else:
+        init_info = init_weights(model, model_cfg, weights, torchvision_coco)
+
+    info = run_info(dataset=repo_relative(dataset_root), dataset_info=manifest.get("info", {}), preset=preset_name,
+                    seed=seed)
+    if eval_only or (found and found.state["epoch"] >= train_cfg.epochs):
+        model.load_state_dict(found.state["model"])
+    else:
+        _train(model, model_cfg, train_cfg, train, out, seed, found, {"init": init_info, "run_info": info}, progress)
+
+    plane_z = table_top_z(manifest) + LIFT_PLANE_ABOVE_TABLE_M
+    result = evaluate_and_calibrate(model, model_cfg, val, val.coco, score_threshold, plane_z, out,
+                                    progress=progress)
+    result.update({"model_config": model_cfg.to_dict(), "train_config": train_cfg.to_dict(), "init": init_info,
+                   "run_info": info, "train_images": len(train), "val_images": len(val)})
+    write_json(out / "metrics.json", result)
+    return result
+
+
+def headline_metrics(result: dict) -> dict:
+    """What `make detector` prints of metrics.json: AP overall, at v >= 0.3 and by visibility bin, and the
+    inference time."""
+    o = result["coco"]
+    return {"AP": o["overall"], "AP_v>=0.3": o["v_at_least_0.3"], **{k: v for k, v in o.items() if k.startswith("v_0")},
+            "inference_ms_per_image": result["inference_ms_per_image"]}
+
+
+def _train(model, model_cfg: DetectorModelConfig, train_cfg: TrainConfig, train: CocoCubeDataset, out: Path,
+           seed: int, resume, extra: dict, progress: ProgressFactory | None) -> None:
+    """fit() with a progress bar and TensorBoard scalars."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    total = train_cfg.epochs * iterations_per_epoch(train_cfg, len(train))
+    bar = _bar(progress, total, "training", int(resume.state["iteration"]) if resume else 0, "it")
+    writer = SummaryWriter(str(out / "tb"))
+
+    def log(row: dict) -> None:
+        bar.update(1)
+        bar.set_postfix(epoch=f"{row['epoch'] + 1}/{train_cfg.epochs}", loss=f"{row['loss']:.3f}",
+                        lr=f"{row['lr']:.1e}")
+        writer.add_scalar("train/loss", row["loss"], row["iteration"])
+        writer.add_scalar("train/lr", row["lr"], row["iteration"])
+
+    try:
+        fit(model, train_cfg, train, out, seed, log=log, resume=resume,
+            checkpoint_extra={"model_config": model_cfg.to_dict(), **extra})
+    finally:
+        bar.close()
+        writer.close()
+
+
+def evaluate_and_calibrate(model, model_cfg: DetectorModelConfig, val: CocoCubeDataset, coco_val: dict,
+                           threshold: float, lift_plane_z: float, out: Path,
+                           progress: ProgressFactory | None = None) -> dict:
+    """Predict on ``val``; COCO AP overall and by visibility, detection rate against v at ``threshold``,
+    the lifting error onto the plane at ``lift_plane_z``, the false-fire rate on negatives; calibrate the
+    simulated detector (``out``/calibration.json) and plot both PNGs. Returns the metrics (metrics.json
+    less the configs and run info)."""
+    t0 = time.perf_counter()
+    with _bar(progress, len(val), "evaluating", 0, "img") as bar:
+        preds = predict(model, val, on_batch=bar.update)
+    ms_per_image = 1e3 * (time.perf_counter() - t0) / max(len(val), 1)
+    ann_v = {a["image_id"]: a["visible_fraction"] for a in coco_val["annotations"]}
+    metrics = {"overall": coco_ap(coco_val, preds)}
+    for lo, hi in VISIBILITY_BINS:
+        ids = [i for i, v in ann_v.items() if lo <= v < hi]
+        metrics[f"v_{lo:.1f}_{min(hi, 1.0):.1f}"] = coco_ap(coco_val, preds, ids) if ids else None
+    ids = [i for i, v in ann_v.items() if v >= 0.3]
+    metrics["v_at_least_0.3"] = coco_ap(coco_val, preds, ids) if ids else None
+    outcomes = per_image_outcomes(coco_val, preds, threshold, lift_plane_z)
+    table = rate_by_visibility(outcomes)
+    negatives = [p for p in preds if p["image_id"] not in ann_v]
+    fp_neg = (float(np.mean([len(p["scores"]) > 0 and p["scores"][0] >= threshold for p in negatives]))
+              if negatives else None)
+    lifts = [o["lift_error_m"] for o in outcomes if o["detected"] and o["lift_error_m"] is not None]
+    params = calibrate(outcomes, threshold, min_per_bin=min(5, max(1, len(outcomes) // 50)),
+                       source=f"calibrated on {len(outcomes)} val images with the cube in view")
+    params.to_json(out / "calibration.json")
+    result = {
+        "coco": metrics, "score_threshold": threshold, "detection_vs_visibility": table,
+        "fires_on_negatives_rate": fp_neg, "inference_ms_per_image": round(ms_per_image, 1),
+        "lift_error_m_detected": {"median": float(np.median(lifts)) if lifts else None, "n": len(lifts)},
+        "calibration": {"p_v": params.detection_probability.v, "p": params.detection_probability.y,
+                        "sigma_v": params.box_sigma_px.v, "sigma_px": params.box_sigma_px.y},
+    }
+    plot_detection_rate(table, params, out / "detection_rate_vs_v.png")
+    plot_predictions(val, preds, coco_val, threshold, out / "predictions.png")
+    return result
+
+
+def plot_detection_rate(table: list[dict], params, path: Path) -> None:
+    """Measured detection rate against v (marker size ~ n), the fitted p(v) and the paper's curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from perception.detector import paper_detection_curve
+
+    v = np.linspace(0, 1, 201)
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    xs = [(r["v_low"] + r["v_high"]) / 2 for r in table if r["detection_rate"] is not None]
+    ys = [r["detection_rate"] for r in table if r["detection_rate"] is not None]
+    ns = [r["n"] for r in table if r["detection_rate"] is not None]
+    ax.plot(v, paper_detection_curve()(v), "k--", label="paper p(v) = min(4.6v, 0.1v+0.9)")
+    ax.plot(v, params.detection_probability(v), "C1-", label="fitted p(v)")
+    ax.scatter(xs, ys, s=[max(8, n / 4) for n in ns], c="C0", label="measured (val), size ~ n", zorder=3)
+    ax.set_xlabel("visible fraction v")
+    ax.set_ylabel("detection rate")
+    ax.set_ylim(-0.02, 1.05)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    replace_atomically(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    plt.close(fig)
+
+
+def plot_predictions(val: CocoCubeDataset, preds: list[dict], coco_val: dict, threshold: float, path: Path,
+                     n_per_row: int = 8) -> None:
+    """Like the paper's Fig. 3: ground-truth amodal boxes (top) and predictions with scores
+    (bottom) on val images ordered by visibility, heavily occluded ones included."""
+    import cv2
+
+    ann = {a["image_id"]: a for a in coco_val["annotations"]}
+    by_id = {p["image_id"]: p for p in preds}
+    index = {im["id"]: k for k, im in enumerate(val.images)}
+    chosen = []
+    for lo, hi in ((0.1, 0.3), (0.3, 0.6), (0.6, 0.9), (0.9, 1.01)):
+        ids = sorted(i for i, a in ann.items() if lo <= a["visible_fraction"] < hi)
+        chosen += ids[:2]
+    s = 3
+    top, bottom = [], []
+    for i in chosen[:n_per_row]:
+        img = cv2.cvtColor(val.load_image(index[i]), cv2.COLOR_RGB2BGR)
+        big = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST)
+        gt, pr = big.copy(), big.copy()
+        x, y, w, h = (np.array(ann[i]["bbox"]) * s).astype(int)
+        cv2.rectangle(gt, (x, y), (x + w - 1, y + h - 1), (0, 255, 0), 1)
+        cv2.putText(gt, f"v={ann[i]['visible_fraction']:.2f}", (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1)
+        p = by_id[i]
+        if len(p["scores"]):
+            b = (p["boxes"][0] * s).astype(int)
+            color = (255, 255, 0) if p["scores"][0] >= threshold else (128, 128, 128)
+            cv2.rectangle(pr, (b[0], b[1]), (b[2] - 1, b[3] - 1), color, 1)
+            cv2.putText(pr, f"{p['scores'][0]:.2f}", (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1)
+        top.append(gt)
+        bottom.append(pr)
+    sheet = np.concatenate([np.concatenate(top, 1), np.concatenate(bottom, 1)], 0)
+    ok, buf = cv2.imencode(".png", sheet)
+    write_bytes(path, buf.tobytes())

@@ -1,0 +1,183 @@
+"""The detector stage as a library call (perception.detector_stage): the configuration a command line's
+overrides give, the errors a user can fix, and train_and_calibrate end to end on a hand-made toy dataset
+(the smoke preset's ResNet-18, one epoch of 3 iterations) with an injected progress factory."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from perception.detector_stage import (
+    DETECTOR_PRESETS, DetectorSettingError, DetectorStageError, headline_metrics, resolve_detector_preset,
+    table_top_z, train_and_calibrate,
+)
+from perception.frcnn import DetectorModelConfig
+
+MANIFEST = {"config": {"world": {"table_center_m": [0.0, 0.0, 0.4], "table_half_size_m": [0.5, 0.5, 0.02]}},
+            "info": {"toy": True}}
+
+
+def test_defaults_are_the_preset_with_the_seed():
+    cfg = resolve_detector_preset("smoke", seed=7, warn=None)
+    base = DETECTOR_PRESETS["smoke"]
+    assert cfg.model == base.model and cfg.train == replace(base.train, seed=7)
+    assert (cfg.score_threshold, cfg.dataset_preset) == (base.score_threshold, "smoke")
+    assert resolve_detector_preset("smoke", score_threshold=0.7, epochs=5, checkpoint_every_s=0,
+                                   warn=None).train.epochs == 5
+
+
+def test_init_weights_make_the_model_pretrained(tmp_path):
+    pth = resolve_detector_preset("cpu", weights=tmp_path / "w.pth", warn=None)
+    assert pth.model.pretrained and pth.model.box_head_dim == 1024 and not pth.model.stride_in_1x1
+    pkl = resolve_detector_preset("cpu", weights=tmp_path / "w.pkl", warn=None)
+    assert pkl.model.pretrained and pkl.model.stride_in_1x1
+    coco = resolve_detector_preset("cpu", backbone="resnet50", torchvision_coco=True, warn=None)
+    assert coco.model.backbone == "resnet50" and coco.model.pretrained
+
+
+def test_the_paper_preset_without_weights_trains_from_scratch_and_says_so():
+    lines = []
+    cfg = resolve_detector_preset("paper", warn=lines.append)
+    assert not cfg.model.pretrained and cfg.train.heads_only_epochs == 0
+    assert len(lines) == 1 and "trains from scratch" in lines[0]
+    lines.clear()
+    assert resolve_detector_preset("paper", weights="r101.pkl", warn=lines.append).train.heads_only_epochs == 5
+    assert not lines
+
+
+@pytest.mark.parametrize("overrides, names", [
+    ({"backbone": "resnet9000"}, ("--backbone", "resnet9000", "choose one of")),
+    ({"epochs": 0}, ("--epochs 0", "epochs and batch_size must be >= 1")),
+    ({"checkpoint_every_s": -5.0}, ("--checkpoint-every-s -5.0", "checkpoint_every_s must be >= 0")),
+    ({"checkpoint_every_s": float("nan")}, ("--checkpoint-every-s nan", "checkpoint_every_s must be >= 0")),
+])
+def test_a_bad_override_names_the_flag_the_value_and_the_fix(overrides, names):
+    with pytest.raises(DetectorSettingError) as e:
+        resolve_detector_preset("smoke", warn=None, **overrides)
+    assert isinstance(e.value, ValueError) and all(n in str(e.value) for n in names), str(e.value)
+
+
+def test_an_unknown_preset_is_a_setting_error():
+    with pytest.raises(DetectorSettingError, match="choose one of"):
+        resolve_detector_preset("huge", warn=None)
+
+
+def test_table_top_z():
+    assert table_top_z(MANIFEST) == pytest.approx(0.42)
+
+
+def _toy_split(root, split, n, rng):
+    images, anns = [], []
+    for i in range(n):
+        img = rng.integers(0, 60, (64, 64, 3), dtype=np.uint8)
+        x, y = (int(v) for v in rng.integers(4, 44, 2))
+        img[y:y + 14, x:x + 14] = (220, 40, 40)
+        name = f"{split}/{i}.png"
+        Image.fromarray(img).save(root / "images" / name)
+        v = float(rng.uniform(0.2, 1.0))
+        images.append({"id": 100 + i, "file_name": name, "width": 64, "height": 64, "amodal_bbox": [x, y, 14, 14],
+                       "visible_fraction": v, "camera_position": [0.0, 0.0, 1.5], "camera_fovy_deg": 45.0,
+                       "camera_rotation": np.eye(3).ravel().tolist(), "cube_xyz": [0.0, 0.0, 0.44]})
+        anns.append({"id": i, "image_id": 100 + i, "category_id": 1, "bbox": [x, y, 14, 14], "area": 196,
+                     "iscrowd": 0, "visible_fraction": v})
+    coco = {"images": images, "annotations": anns, "categories": [{"id": 1, "name": "cube"}]}
+    (root / "annotations" / f"instances_{split}.json").write_text(json.dumps(coco))
+
+
+@pytest.fixture(scope="module")
+def toy_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("toy")
+    for d in ("images/train", "images/val", "annotations"):
+        (root / d).mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    _toy_split(root, "train", 8, rng)
+    _toy_split(root, "val", 2, rng)
+    return root
+
+
+def _smoke(epochs=1):
+    return resolve_detector_preset("smoke", epochs=epochs, warn=None)
+
+
+class _Bars:
+    """A progress factory that records what it was asked for and every update."""
+
+    def __init__(self):
+        self.opened, self.updates = [], {}
+
+    def __call__(self, total, desc, initial=0, unit="img"):
+        self.opened.append((desc, total, initial, unit))
+        self.updates[desc] = 0
+        bars = self
+
+        class Bar:
+            def update(self, k=1):
+                bars.updates[desc] += k
+
+            def set_postfix(self, *a, **k):
+                pass
+
+            def close(self):
+                pass
+
+            def __enter__(self):
+                return self
+
+            def __exit__(self, *exc):
+                pass
+
+        return Bar()
+
+
+def test_train_and_calibrate_trains_evaluates_and_writes_its_products(toy_dataset, tmp_path):
+    torch.set_num_threads(2)
+    cfg, out, bars, said = _smoke(), tmp_path / "det", _Bars(), []
+    result = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, toy_dataset, MANIFEST, out, 0,
+                                 preset_name="smoke", log=said.append, warn=said.append, progress=bars)
+    assert bars.opened == [("training", 3, 0, "it"), ("evaluating", 2, 0, "img")]
+    assert bars.updates == {"training": 3, "evaluating": 2} and not said
+    for f in ("last.pt", "train_log.csv", "metrics.json", "calibration.json", "detection_rate_vs_v.png",
+              "predictions.png"):
+        assert (out / f).stat().st_size > 0, f
+    assert any((out / "tb").iterdir())
+    written = json.loads((out / "metrics.json").read_text())
+    assert DetectorModelConfig.from_dict(written["model_config"]) == cfg.model
+    assert written["run_info"]["preset"] == "smoke"
+    assert (written["train_images"], written["val_images"], result["train_images"]) == (8, 2, 8)
+    assert set(headline_metrics(result)) >= {"AP", "AP_v>=0.3", "inference_ms_per_image"}
+    # finished: a second call only evaluates (no training bar), and says it resumed
+    bars = _Bars()
+    train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, toy_dataset, MANIFEST, out, 0,
+                        preset_name="smoke", log=said.append, progress=bars)
+    assert [b[0] for b in bars.opened] == ["evaluating"]
+    assert said == [f"resuming {out / 'last.pt'}: 1 of 1 epochs done"]
+    # a checkpoint of another model configuration is refused, naming the fix
+    other = replace(cfg.model, box_head_dim=64)
+    with pytest.raises(DetectorStageError, match="another model configuration; use another --out"):
+        train_and_calibrate(other, cfg.train, cfg.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
+
+
+def test_eval_only_without_a_checkpoint_names_the_make_target(toy_dataset, tmp_path):
+    cfg = _smoke()
+    with pytest.raises(DetectorStageError, match="train first with `make detector`"):
+        train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, toy_dataset, MANIFEST, tmp_path / "det", 0,
+                            preset_name="smoke", eval_only=True)
+
+
+def test_an_empty_training_split_writes_nothing(toy_dataset, tmp_path):
+    import shutil
+
+    root = tmp_path / "ds"
+    shutil.copytree(toy_dataset, root)
+    path = root / "annotations" / "instances_train.json"
+    coco = json.loads(path.read_text())
+    coco["images"], coco["annotations"] = [], []
+    path.write_text(json.dumps(coco))
+    cfg = _smoke()
+    with pytest.raises(DetectorStageError, match="empty training split"):
+        train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, root, MANIFEST, tmp_path / "det", 0,
+                            preset_name="smoke")
+    assert not (tmp_path / "det").exists()
