@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 
-import control.sim  # noqa: F401  (chooses the GL backend before anything imports mujoco)
 
 
 @pytest.fixture(scope="session")
