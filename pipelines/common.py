@@ -60,3 +60,44 @@ class _LogProgress:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def detector_stage(preset: str, *, seed: int = 0, dataset_root: Path | None = None, out: Path | None = None,
+                   threads: int = 2, weights: Path | None = None, torchvision_coco: bool = False,
+                   backbone: str | None = None, epochs: int | None = None, checkpoint_every_s: float | None = None,
+                   score_threshold: float | None = None, eval_only: bool = False) -> int:
+    """The detector stage as `make detector` and `make pipeline` run it: resolve the preset with the
+    command line's overrides, open the dataset, `perception.detector_stage.train_and_calibrate`, print the
+    headline metrics. Returns 0, 2 (a mistake the user can fix, said in one line) or 3 (training diverged)."""
+    import json
+
+    import torch
+
+    from data.generate import DatasetError, open_dataset
+    from perception.detector_stage import (
+        DetectorStageError, headline_metrics, resolve_detector_preset, train_and_calibrate,
+    )
+    from perception.detector_train import NonFiniteLossError
+    from perception.frcnn import WeightsError
+
+    warn = lambda line: print(f"warning: {line}", file=sys.stderr)  # noqa: E731
+    try:
+        cfg = resolve_detector_preset(preset, seed=seed, backbone=backbone, weights=weights,
+                                      torchvision_coco=torchvision_coco, epochs=epochs,
+                                      checkpoint_every_s=checkpoint_every_s, score_threshold=score_threshold, warn=warn)
+        torch.set_num_threads(threads)
+        dataset_root = dataset_root or artifacts_dir(cfg.dataset_preset) / "dataset"
+        out = out or artifacts_dir(preset) / "detector"
+        manifest = open_dataset(dataset_root, image_size_px=cfg.model.image_size_px)
+        result = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, dataset_root, manifest, out, seed,
+                                     preset_name=preset, weights=weights, torchvision_coco=torchvision_coco,
+                                     eval_only=eval_only, log=print, warn=warn, progress=progress)
+    except (DetectorStageError, DatasetError, WeightsError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except NonFiniteLossError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    print(json.dumps(headline_metrics(result), indent=1))
+    print(f"done: {out}/metrics.json, calibration.json, detection_rate_vs_v.png, predictions.png")
+    return 0

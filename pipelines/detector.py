@@ -15,17 +15,10 @@ perception.detector_stage.train_and_calibrate (its loop perception.detector_trai
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-import torch
-
-from data.generate import DatasetError, open_dataset
-from perception.detector_stage import DetectorStageError, headline_metrics, resolve_detector_preset, train_and_calibrate
-from perception.detector_train import NonFiniteLossError
-from perception.frcnn import WeightsError
-from pipelines.common import PRESETS, artifacts_dir, progress
+from pipelines.common import PRESETS, detector_stage
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,29 +39,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--eval-only", action="store_true", help="skip training: evaluate last.pt")
     args = p.parse_args(argv)
-    warn = lambda line: print(f"warning: {line}", file=sys.stderr)  # noqa: E731
-    try:
-        cfg = resolve_detector_preset(args.preset, seed=args.seed, backbone=args.backbone, weights=args.weights,
-                                      torchvision_coco=args.torchvision_coco, epochs=args.epochs,
-                                      checkpoint_every_s=args.checkpoint_every_s,
-                                      score_threshold=args.score_threshold, warn=warn)
-        torch.set_num_threads(args.threads)
-        dataset_root = args.dataset or artifacts_dir(cfg.dataset_preset) / "dataset"
-        out = args.out or artifacts_dir(args.preset) / "detector"
-        manifest = open_dataset(dataset_root, image_size_px=cfg.model.image_size_px)
-        result = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, dataset_root, manifest, out, args.seed,
-                                     preset_name=args.preset, weights=args.weights,
-                                     torchvision_coco=args.torchvision_coco, eval_only=args.eval_only,
-                                     log=print, warn=warn, progress=progress)
-    except (DetectorStageError, DatasetError, WeightsError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except NonFiniteLossError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 3
-    print(json.dumps(headline_metrics(result), indent=1))
-    print(f"done: {out}/metrics.json, calibration.json, detection_rate_vs_v.png, predictions.png")
-    return 0
+    return detector_stage(args.preset, seed=args.seed, dataset_root=args.dataset, out=args.out, threads=args.threads,
+                          weights=args.weights, torchvision_coco=args.torchvision_coco, backbone=args.backbone,
+                          epochs=args.epochs, checkpoint_every_s=args.checkpoint_every_s,
+                          score_threshold=args.score_threshold, eval_only=args.eval_only)
 
 
 if __name__ == "__main__":

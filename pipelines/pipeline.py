@@ -21,7 +21,7 @@ from pathlib import Path
 from control.experiments import user_errors
 from control.paper import run_paper
 from data.generate import DATASET_PRESETS, build_dataset
-from pipelines.common import PRESETS, artifacts_dir, progress
+from pipelines.common import PRESETS, artifacts_dir, detector_stage, progress
 
 
 class ProductError(RuntimeError):
@@ -160,34 +160,8 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
 
 
 def _detector_stage(preset: str, out: Path) -> int:
-    """`make detector` at ``preset`` with its defaults (seed 0, 2 threads): 0, 2 (an error a user can fix,
-    one line) or 3 (training diverged)."""
-    import torch
-
-    from data.generate import DatasetError, open_dataset
-    from perception.detector_stage import (
-        DetectorStageError, headline_metrics, resolve_detector_preset, train_and_calibrate,
-    )
-    from perception.detector_train import NonFiniteLossError
-    from perception.frcnn import WeightsError
-
-    warn = lambda line: print(f"warning: {line}", file=sys.stderr)  # noqa: E731
-    try:
-        cfg = resolve_detector_preset(preset, seed=0, warn=warn)
-        torch.set_num_threads(2)
-        dataset_root = artifacts_dir(cfg.dataset_preset) / "dataset"
-        manifest = open_dataset(dataset_root, image_size_px=cfg.model.image_size_px)
-        result = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, dataset_root, manifest, out, 0,
-                                     preset_name=preset, warn=warn, progress=progress)
-    except (DetectorStageError, DatasetError, WeightsError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except NonFiniteLossError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 3
-    print(json.dumps(headline_metrics(result), indent=1))
-    print(f"done: {out}/metrics.json, calibration.json, detection_rate_vs_v.png, predictions.png")
-    return 0
+    """`make detector` at ``preset`` with its defaults (seed 0, 2 threads)."""
+    return detector_stage(preset, out=out)
 
 
 def main(argv: list[str] | None = None) -> int:
