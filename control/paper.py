@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from control.experiments import VARIANTS, ExperimentError, stage_dir
+from control.experiments import VARIANTS, ExperimentError, run_name, stage_dir
 from data.io import save_torch, write_bytes, write_text
 
 if TYPE_CHECKING:
@@ -48,12 +48,13 @@ FIG2 = {
 }
 
 
-def read_curve(root: Path, variant: str, seed: int, stages: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray] | None:
+def read_curve(root: Path, variant: str, seed: int, stages: tuple[str, ...],
+               tag: str = "") -> tuple[np.ndarray, np.ndarray] | None:
     """(cumulative env steps, eval success) of the given stages of one run; earlier curriculum stages
     shift the x axis. None where a stage has no progress yet."""
     offset, xs, ys = 0, [], []
     for stage in VARIANTS[variant][1]:
-        path = stage_dir(root, variant, seed, stage.name) / "progress.csv"
+        path = stage_dir(root, variant, seed, stage.name, tag) / "progress.csv"
         if not path.exists():
             if stage.name in stages:
                 return None
@@ -76,9 +77,9 @@ def mean_se(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 50):
     return x, y.mean(axis=0), se
 
 
-def figure2(preset: str, root: Path, seeds: list[int], out_dir: Path) -> list[dict]:
-    """Draw the two panels from whatever runs of ``root`` exist (``preset`` names them in the title) into
-    <out_dir>/fig2.png and fig2_curves.csv; returns the aggregated curves."""
+def figure2(preset: str, root: Path, seeds: list[int], out_dir: Path, tag: str = "") -> list[dict]:
+    """Draw the two panels from whatever runs of ``root`` exist (``preset`` names them in the title; ``tag``:
+    the runs made with that tag) into <out_dir>/fig2.png and fig2_curves.csv; returns the aggregated curves."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -88,7 +89,7 @@ def figure2(preset: str, root: Path, seeds: list[int], out_dir: Path) -> list[di
     rows = []
     for ax, (panel, entries) in zip(axes, FIG2.items()):
         for label, variant, stages in entries:
-            curves = [c for s in seeds if (c := read_curve(root, variant, s, stages)) is not None]
+            curves = [c for s in seeds if (c := read_curve(root, variant, s, stages, tag)) is not None]
             if not curves:
                 continue
             x, m, se = mean_se(curves)
@@ -104,7 +105,7 @@ def figure2(preset: str, root: Path, seeds: list[int], out_dir: Path) -> list[di
         ax.grid(alpha=0.3)
         if ax.lines:
             ax.legend(fontsize=8, loc="upper left")
-    fig.suptitle(f"Fig. 2 ({preset} preset): mean and standard error over seeds {seeds}")
+    fig.suptitle(f"Fig. 2 ({preset} preset{f', runs tagged {tag}' if tag else ''}): mean and standard error over seeds {seeds}")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
@@ -118,7 +119,7 @@ def figure2(preset: str, root: Path, seeds: list[int], out_dir: Path) -> list[di
     return rows
 
 
-def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path) -> list[Path]:
+def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path, tag: str = "") -> list[Path]:
     """Copy what is worth keeping in the repository to ``dest``: per stage progress.csv and config.json,
     each run's final policy (weights and normaliser, no optimiser state: loads with `load_policy`), the
     evaluations, Table 1, Fig. 2 and the first episode video of each run."""
@@ -134,36 +135,39 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
 
     for v in variants:
         for s in seeds:
-            run = f"rl/{v}/seed{s}"
+            name = run_name(v, tag)
+            run = f"rl/{name}/seed{s}"
             stages = VARIANTS[v][1]
             for stage in stages:
-                d = stage_dir(root, v, s, stage.name)
+                d = stage_dir(root, v, s, stage.name, tag)
                 put(d / "progress.csv", f"{run}/{stage.name}/progress.csv")
                 put(d / "config.json", f"{run}/{stage.name}/config.json")
-            last = stage_dir(root, v, s, stages[-1].name) / "checkpoint.pt"
+            last = stage_dir(root, v, s, stages[-1].name, tag) / "checkpoint.pt"
             if last.exists():
                 ck = load_checkpoint(last)
                 ck["agent"] = {k: val for k, val in ck["agent"].items() if not k.endswith("_opt")}
-                ck.pop("rng", None), ck.pop("agent_rng", None), ck.pop("torch_rng", None)
+                for key in ("rng", "agent_rng", "torch_rng", "replay_index"):
+                    ck.pop(key, None)
                 save_torch(dest / run / "policy.pt", ck)
                 written.append(dest / run / "policy.pt")
-            ev = root / "eval" / v / f"seed{s}"
-            put(ev / "eval.json", f"eval/{v}/seed{s}/eval.json")
+            ev = root / "eval" / name / f"seed{s}"
+            put(ev / "eval.json", f"eval/{name}/seed{s}/eval.json")
             if s == seeds[0]:  # one video per variant
-                put(ev / "episode000_real.gif", f"eval/{v}/seed{s}/episode000_real.gif")
+                put(ev / "episode000_real.gif", f"eval/{name}/seed{s}/episode000_real.gif")
     for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv"):
         put(root / "paper" / name, name)
     return written
 
 
 def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *, train: bool = True,
-              evaluate: bool = True, eval_cfg: EvalConfig | None = None,
+              evaluate: bool = True, eval_cfg: EvalConfig | None = None, tag: str = "",
               log: Callable[[str], None] = print) -> Path:
     """Train every (variant, seed) at ``preset`` through its curriculum under ``root`` (finished stages are
     skipped, interrupted ones resume), evaluate those of Table 1 with the real detector (``eval_cfg``,
     default the preset's EVAL_PRESETS entry; evaluated policies are not evaluated again), copy Table 1
     to <root>/paper and draw Fig. 2 there. Returns <root>/paper. Raises what `train_curriculum` and
-    `evaluate_runs` raise (ExperimentError for an unknown variant)."""
+    `evaluate_runs` raise (ExperimentError for an unknown variant). ``tag``: the runs of `make rl ARGS=--tag`
+    (trained, evaluated and drawn from rl/<variant>+<tag>/)."""
     from control.evaluation import EVAL_PRESETS, evaluate_runs, report
     from control.experiments import train_curriculum
 
@@ -175,17 +179,17 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         for v in variants:
             for s in seeds:
                 log(f"\n##### rl: {v}, seed {s} ({preset})")
-                train_curriculum(v, preset, s, root, log=log)
+                train_curriculum(v, preset, s, root, tag=tag, log=log)
     out = root / "paper"
     if evaluate:
         in_table = [v for v in variants if v in TABLE1 or v in ("cam-active-abstr-scratch", "cam-active-abstr-randpre")]
         log(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")
         ev = root / "eval"
-        evaluate_runs(preset, root, in_table, seeds, eval_cfg or EVAL_PRESETS[preset], out_root=ev, log=log)
+        evaluate_runs(preset, root, in_table, seeds, eval_cfg or EVAL_PRESETS[preset], out_root=ev, tag=tag, log=log)
         log(report(ev))
         for name in ("table1.md", "table1.json"):
             write_bytes(out / name, (ev / name).read_bytes())
-    figure2(preset, root, seeds, out)
+    figure2(preset, root, seeds, out, tag)
     log(f"\nTable 1: {out / 'table1.md'}\nFig. 2: {out / 'fig2.png'} (curves: {out / 'fig2_curves.csv'})\n"
         f"videos: {root / 'eval'}/<variant>/seed<k>/episode000_real.gif")
     return out

@@ -30,18 +30,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--export", type=Path, default=None,
                    help="then copy the small results (curves, configs, final policies, evaluations, table, figure, "
                         "videos) to this folder, e.g. results/cpu")
+    p.add_argument("--tag", default="", help="the runs of `make rl ARGS='--tag TAG'` (rl/<variant>+<tag>/)")
     args = p.parse_args(argv)
     import torch
 
     torch.set_num_threads(2)  # the evaluation's (eval-real-detector --threads); training sets its own
     root = artifacts_dir(args.preset)
     try:
-        run_paper(args.preset, root, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval)
+        run_paper(args.preset, root, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval,
+                  tag=args.tag)
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.export:
-        written = export_results(root, args.variants, args.seeds, args.export)
+        written = export_results(root, args.variants, args.seeds, args.export, args.tag)
         print(f"exported {len(written)} files to {args.export}")
     return 0
 

@@ -79,6 +79,22 @@ def test_curves_count_env_steps_from_the_start_of_the_curriculum(tmp_path):
     assert paper.read_curve(tmp_path, "cam-active-abstr", 0, ("distractors",)) is None
 
 
+def test_a_tagged_run_is_drawn_and_exported_from_its_own_folders(tmp_path):
+    """`make paper ARGS="--tag T"` reads rl/<variant>+T/ for Fig. 2 and exports it under that name; the
+    untagged run of the same variant is not mixed in."""
+    for tag, ys in (("t", [0.5, 0.6]), ("", [0.0, 0.0])):
+        base = tmp_path / "rl" / experiments.run_name("cam-static", tag) / "seed0"
+        _progress(base / "static-nodistr", [100, 200], ys)
+        _progress(base / "distractors", [50, 120], ys)
+    rows = paper.figure2("smoke", tmp_path, [0], tmp_path / "paper", tag="t")
+    assert rows and {r["variant"] for r in rows} == {"cam-static"}
+    assert max(r["success_mean"] for r in rows) == 0.6
+    written = paper.export_results(tmp_path, ["cam-static"], [0], tmp_path / "out", tag="t")
+    exported = tmp_path / "out" / "rl" / "cam-static+t" / "seed0" / "distractors" / "progress.csv"
+    assert exported in written and exported.read_text() == (
+        tmp_path / "rl" / "cam-static+t" / "seed0" / "distractors" / "progress.csv").read_text()
+
+
 def test_run_folders_are_preset_root_rl_variant_tag_seed_stage(tmp_path):
     assert experiments.stage_dir(tmp_path, "cam-static", 3, "distractors") == tmp_path / "rl/cam-static/seed3/distractors"
     assert experiments.stage_dir(tmp_path, "cam-static", 0, "distractors", "priv") == \
