@@ -17,6 +17,7 @@ settings is skipped. ``pipelines/eval_real_detector.py`` wires it to the command
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -202,7 +203,9 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
         agent, record = load_policy(checkpoint, env)
         t0 = time.time()
         episodes = []
-        bar = tqdm(total=cfg.episodes, desc=f"  {mode} detector", unit="episode", leave=False, dynamic_ncols=True)
+        # a bar on a terminal only: in a log the summary line below says it (no carriage-return updates)
+        bar = tqdm(total=cfg.episodes, desc=f"  {mode} detector", unit="episode", leave=False, dynamic_ncols=True,
+                   disable=not sys.stderr.isatty())
         for i in range(cfg.episodes):
             frames = [] if (mode == "real" and i < cfg.videos) else None
             episodes.append(run_episode(env, agent, cfg.eval_seed + i, recorder, frames, cfg.video_scale))
