@@ -17,7 +17,6 @@ settings is skipped. ``pipelines/eval_real_detector.py`` wires it to the command
 from __future__ import annotations
 
 import json
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -191,8 +190,10 @@ def detectors_for(preset: str, detector_path: Path, threshold: float | None) -> 
                   "calibration": repo_relative(calib) if calib.exists() else None}
 
 
-def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir: Path, log=print) -> dict:
-    from tqdm import tqdm
+def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir: Path, log=print,
+                    progress: Callable | None = None) -> dict:
+    """``progress(total, desc, unit=)``: a bar factory (the pipelines pass pipelines.common.progress); None:
+    no bar, the per-detector summary line only."""
 
     from control.experiments import load_policy
 
@@ -203,16 +204,16 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
         agent, record = load_policy(checkpoint, env)
         t0 = time.time()
         episodes = []
-        # a bar on a terminal only: in a log the summary line below says it (no carriage-return updates)
-        bar = tqdm(total=cfg.episodes, desc=f"  {mode} detector", unit="episode", leave=False, dynamic_ncols=True,
-                   disable=not sys.stderr.isatty())
+        bar = progress(cfg.episodes, f"  {mode} detector", unit="episode") if progress else None
         for i in range(cfg.episodes):
             frames = [] if (mode == "real" and i < cfg.videos) else None
             episodes.append(run_episode(env, agent, cfg.eval_seed + i, recorder, frames, cfg.video_scale))
             if frames:
                 write_gif(frames, out_dir / f"episode{i:03d}_real.gif")
-            bar.update(1)
-        bar.close()
+            if bar:
+                bar.update(1)
+        if bar:
+            bar.close()
         env.close()
         results[mode] = {"summary": {**summarize(episodes), "wall_s": round(time.time() - t0, 1)}, "episodes": episodes}
         s = results[mode]["summary"]
@@ -268,7 +269,7 @@ def table_markdown(agg: dict, episodes: int) -> str:
 
 def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int], cfg: EvalConfig, *,
                   detector_path: Path | None = None, out_root: Path | None = None, tag: str = "",
-                  log: Callable[[str], None] = print) -> dict:
+                  log: Callable[[str], None] = print, progress: Callable | None = None) -> dict:
     """Evaluate every (variant, seed) of ``root`` (a preset's artifacts folder, artifacts/<preset>) with a
     finished last stage (of the runs tagged ``tag``, as `make rl ARGS=--tag`); aggregate all evaluations
     found under ``out_root`` (default <root>/eval) into table1.json and table1.md. A tagged run is its own
@@ -300,7 +301,7 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
                     log(f"{v} seed {seed}: already evaluated ({done})")
                     continue
             log(f"{v} seed {seed}: {ck} (epoch {epoch}), {cfg.episodes} episodes per detector")
-            result = evaluate_policy(ck, detectors, cfg, out, log)
+            result = evaluate_policy(ck, detectors, cfg, out, log, progress)
             result["policy"]["run"] = name
             write_json(done, {**result, "settings": settings, **run_info()}, indent=1)
     evals = [json.loads(p.read_text()) for p in sorted(out_root.glob("*/seed*/eval.json"))]

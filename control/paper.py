@@ -161,7 +161,7 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
 
 def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *, train: bool = True,
               evaluate: bool = True, eval_cfg: EvalConfig | None = None, tag: str = "",
-              log: Callable[[str], None] = print) -> Path:
+              log: Callable[[str], None] = print, progress: Callable | None = None) -> Path:
     """Train every (variant, seed) at ``preset`` through its curriculum under ``root`` (finished stages are
     skipped, interrupted ones resume), evaluate those of Table 1 with the real detector (``eval_cfg``,
     default the preset's EVAL_PRESETS entry; evaluated policies are not evaluated again), copy Table 1
@@ -185,7 +185,8 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         in_table = [v for v in variants if v in TABLE1 or v in ("cam-active-abstr-scratch", "cam-active-abstr-randpre")]
         log(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")
         ev = root / "eval"
-        evaluate_runs(preset, root, in_table, seeds, eval_cfg or EVAL_PRESETS[preset], out_root=ev, tag=tag, log=log)
+        evaluate_runs(preset, root, in_table, seeds, eval_cfg or EVAL_PRESETS[preset], out_root=ev, tag=tag, log=log,
+                      progress=progress)
         log(report(ev))
         for name in ("table1.md", "table1.json"):
             write_bytes(out / name, (ev / name).read_bytes())

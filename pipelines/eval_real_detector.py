@@ -24,7 +24,7 @@ from pathlib import Path
 
 from control.agents import AgentConfigError
 from control.evaluation import EVAL_PRESETS, evaluate_runs, report
-from pipelines.common import PRESETS, artifacts_dir
+from pipelines.common import PRESETS, artifacts_dir, progress
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = replace(cfg, **{k: v for k, v in (("episodes", args.episodes), ("videos", args.videos),
                                                 ("score_threshold", args.score_threshold)) if v is not None})
         evaluate_runs(args.preset, root, args.variants, args.seeds, cfg, detector_path=args.detector,
-                      out_root=out_root, tag=args.tag)
+                      out_root=out_root, tag=args.tag, progress=progress)
     except (ValueError, FileNotFoundError, AgentConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

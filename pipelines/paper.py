@@ -17,7 +17,7 @@ from pathlib import Path
 
 from control.experiments import user_errors
 from control.paper import GRID, export_results, run_paper
-from pipelines.common import PRESETS, artifacts_dir
+from pipelines.common import PRESETS, artifacts_dir, progress
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(2)  # the evaluation's (eval-real-detector --threads); training sets its own
     root = artifacts_dir(args.preset)
     try:
-        run_paper(args.preset, root, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval,
+        run_paper(args.preset, root, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval, progress=progress,
                   tag=args.tag)
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)

@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(2)  # the evaluation's (eval-real-detector --threads); training sets its own
     try:
-        run_paper(args.preset, artifacts_dir(args.preset), [args.variant], [args.seed])
+        run_paper(args.preset, artifacts_dir(args.preset), [args.variant], [args.seed], progress=progress)
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
