@@ -1,11 +1,13 @@
 # Entry points. Every target sets the project up first (once) when needed.
-# PRESET=smoke|cpu|paper, SEED=, VARIANT= (one run), VARIANTS= and SEEDS= (grids and evaluation).
+# PRESET=smoke|cpu|paper, SEED=, VARIANT= (one run), VARIANTS= and SEEDS= (grids and evaluation),
+# DEVICE=auto|cpu|cuda (detector, RL updates, evaluation; auto: CUDA when torch sees a GPU).
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.setup-done
 SEED   ?= 0
 PRESET ?= cpu
 ARGS   ?=
+DEVICE ?= auto
 OUT    ?= artifacts
 
 VARIANT ?= cam-active-abstr
@@ -13,7 +15,7 @@ RESUME ?=
 VARIANTS ?= $(VARIANT)
 SEEDS  ?= $(SEED)
 
-.PHONY: lock setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-rl bench-replay clean
+.PHONY: lock setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-rl bench-replay bench-collect bench-devices clean
 
 $(STAMP): pyproject.toml scripts/setup.sh constraints.txt
 	bash scripts/setup.sh
@@ -43,7 +45,7 @@ demo: $(STAMP)
 
 ## pipeline: the whole chain for VARIANT, SEED: dataset -> detector -> rl -> eval-real-detector (+ Table 1, Fig. 2)
 pipeline: $(STAMP)
-	$(PY) -m pipelines.pipeline --preset $(PRESET) --variant $(VARIANT) --seed $(SEED) $(ARGS)
+	$(PY) -m pipelines.pipeline --preset $(PRESET) --variant $(VARIANT) --seed $(SEED) --device $(DEVICE) $(ARGS)
 
 ## smoke: the whole chain at the smoke preset from nothing, then a check of every stage's products (CI)
 smoke: $(STAMP)
@@ -51,11 +53,11 @@ smoke: $(STAMP)
 
 ## paper: every variant x seeds through its curriculum, evaluated, aggregated (default: the full grid, 5 seeds)
 paper: $(STAMP)
-	$(PY) -m pipelines.paper --preset $(PRESET) $(if $(filter command line,$(origin VARIANTS)),--variants $(VARIANTS)) $(if $(filter command line,$(origin SEEDS)),--seeds $(SEEDS)) $(ARGS)
+	$(PY) -m pipelines.paper --preset $(PRESET) $(if $(filter command line,$(origin VARIANTS)),--variants $(VARIANTS)) $(if $(filter command line,$(origin SEEDS)),--seeds $(SEEDS)) --device $(DEVICE) $(ARGS)
 
 ## eval-real-detector: VARIANTS x SEEDS policies with the real detector (and the simulated ones) in distractor scenes
 eval-real-detector: $(STAMP)
-	$(PY) -m pipelines.eval_real_detector --preset $(PRESET) --variants $(VARIANTS) --seeds $(SEEDS) $(ARGS)
+	$(PY) -m pipelines.eval_real_detector --preset $(PRESET) --variants $(VARIANTS) --seeds $(SEEDS) --device $(DEVICE) $(ARGS)
 
 ## dataset: render the detector's amodal COCO dataset -> artifacts/$(PRESET)/dataset (resumes if interrupted)
 dataset: $(STAMP)
@@ -64,15 +66,23 @@ dataset: $(STAMP)
 ## detector: train + evaluate the Faster R-CNN, calibrate the simulated detector -> artifacts/$(PRESET)/detector
 ##           (resumes from last.pt; ARGS="--weights FILE" initialises from local COCO/ImageNet weights)
 detector: $(STAMP)
-	$(PY) -m pipelines.detector --preset $(PRESET) --seed $(SEED) $(ARGS)
+	$(PY) -m pipelines.detector --preset $(PRESET) --seed $(SEED) --device $(DEVICE) $(ARGS)
 
 ## rl: DDPG + HER for VARIANT through its curriculum -> artifacts/$(PRESET)/rl/$(VARIANT)/seed$(SEED)/<stage>
 ##     (rerun resumes; RESUME=<stage folder> continues that run)
 rl: $(STAMP)
-	$(PY) -m pipelines.rl --preset $(PRESET) --seed $(SEED) --variant $(VARIANT) $(if $(RESUME),--resume $(RESUME)) $(ARGS)
+	$(PY) -m pipelines.rl --preset $(PRESET) --seed $(SEED) --variant $(VARIANT) $(if $(RESUME),--resume $(RESUME)) --device $(DEVICE) $(ARGS)
 
 bench-rl: $(STAMP)
 	$(PY) benchmarks/rl_updates.py
+
+## bench-collect: env steps/s collecting with the policy in the loop, first wave's lockstep loop vs episode workers
+bench-collect: $(STAMP)
+	$(PY) benchmarks/collection.py $(ARGS)
+
+## bench-devices: detector training step and RL update, CPU vs CUDA side by side (CPU rows only without a GPU)
+bench-devices: $(STAMP)
+	$(PY) benchmarks/devices.py $(ARGS)
 
 ## bench-replay: seconds and bytes per checkpoint of the replay, whole replay.pt vs chunks (ARGS=--full: cpu size)
 bench-replay: $(STAMP)

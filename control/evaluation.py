@@ -28,6 +28,7 @@ import numpy as np
 from control.envs import OBSERVATION_FIELDS
 from data.io import replace_atomically, repo_relative, run_info, write_json, write_text
 from perception.detector import Detection, Frame, SimulatedDetector, SimulatedDetectorParams
+from perception.devices import resolve_device
 
 EVAL_ENV_ID = "control.envs:OccludedPushDistractors-v0"
 DETECTOR_MODES = ("real", "simulated", "calibrated")
@@ -172,8 +173,10 @@ def write_gif(frames: list[np.ndarray], path: Path, fps: float = 4.0) -> None:
 
 
 # ---------------------------------------------------------------------------------------- one policy
-def detectors_for(preset: str, detector_path: Path, threshold: float | None) -> tuple[dict, dict]:
-    """The three detectors of the comparison (calibrated only where `make detector` wrote one)."""
+def detectors_for(preset: str, detector_path: Path, threshold: float | None,
+                  device: str = "cpu") -> tuple[dict, dict]:
+    """The three detectors of the comparison (calibrated only where `make detector` wrote one); the real one
+    computes on ``device``."""
     from perception.frcnn import FasterRCNNDetector
 
     det_dir = detector_path.parent
@@ -182,7 +185,8 @@ def detectors_for(preset: str, detector_path: Path, threshold: float | None) -> 
         if not metrics.exists():
             raise FileNotFoundError(f"no {metrics}: pass --score-threshold, or run `make detector PRESET={preset}`")
         threshold = float(json.loads(metrics.read_text())["score_threshold"])
-    dets = {"real": FasterRCNNDetector.from_checkpoint(detector_path, threshold), "simulated": SimulatedDetector()}
+    dets = {"real": FasterRCNNDetector.from_checkpoint(detector_path, threshold, resolve_device(device)),
+            "simulated": SimulatedDetector()}
     calib = det_dir / "calibration.json"
     if calib.exists():
         dets["calibrated"] = SimulatedDetector(SimulatedDetectorParams.from_json(calib))
@@ -191,9 +195,9 @@ def detectors_for(preset: str, detector_path: Path, threshold: float | None) -> 
 
 
 def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir: Path, log=print,
-                    progress: Callable | None = None) -> dict:
+                    progress: Callable | None = None, device: str = "cpu") -> dict:
     """``progress(total, desc, unit=)``: a bar factory (the pipelines pass pipelines.common.progress); None:
-    no bar, the per-detector summary line only."""
+    no bar, the per-detector summary line only. ``device``: where the policy acts."""
 
     from control.experiments import load_policy
 
@@ -201,7 +205,7 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
     for mode, det in detectors.items():
         recorder = RecordingDetector(det)
         env = gym.make(EVAL_ENV_ID, detector=recorder)
-        agent, record = load_policy(checkpoint, env)
+        agent, record = load_policy(checkpoint, env, device=device)
         t0 = time.time()
         episodes = []
         bar = progress(cfg.episodes, f"  {mode} detector", unit="episode") if progress else None
@@ -269,11 +273,12 @@ def table_markdown(agg: dict, episodes: int) -> str:
 
 def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int], cfg: EvalConfig, *,
                   detector_path: Path | None = None, out_root: Path | None = None, tag: str = "",
-                  log: Callable[[str], None] = print, progress: Callable | None = None) -> dict:
+                  log: Callable[[str], None] = print, progress: Callable | None = None, device: str = "auto") -> dict:
     """Evaluate every (variant, seed) of ``root`` (a preset's artifacts folder, artifacts/<preset>) with a
     finished last stage (of the runs tagged ``tag``, as `make rl ARGS=--tag`); aggregate all evaluations
     found under ``out_root`` (default <root>/eval) into table1.json and table1.md. A tagged run is its own
-    row, ``<variant>+<tag>``. ``detector_path`` defaults to <root>/detector/last.pt. Returns the rows."""
+    row, ``<variant>+<tag>``. ``detector_path`` defaults to <root>/detector/last.pt. ``device``: where the
+    real detector and the policies compute ('auto': CUDA when torch sees a GPU). Returns the rows."""
     from control.agents.train import load_checkpoint
     from control.experiments import VARIANTS, last_stage_checkpoint, run_name
 
@@ -282,7 +287,8 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
         raise ValueError(f"unknown variant(s) {unknown}; choose from {sorted(VARIANTS)}")
-    detectors, det_info = detectors_for(preset, detector_path, cfg.score_threshold)
+    device = resolve_device(device)
+    detectors, det_info = detectors_for(preset, detector_path, cfg.score_threshold, device)
     settings = {"eval": asdict(cfg), **det_info}
     for v in variants:
         for seed in seeds:
@@ -301,7 +307,7 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
                     log(f"{v} seed {seed}: already evaluated ({done})")
                     continue
             log(f"{v} seed {seed}: {ck} (epoch {epoch}), {cfg.episodes} episodes per detector")
-            result = evaluate_policy(ck, detectors, cfg, out, log, progress)
+            result = evaluate_policy(ck, detectors, cfg, out, log, progress, device)
             result["policy"]["run"] = name
             write_json(done, {**result, "settings": settings, **run_info()}, indent=1)
     evals = [json.loads(p.read_text()) for p in sorted(out_root.glob("*/seed*/eval.json"))]

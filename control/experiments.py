@@ -84,6 +84,8 @@ class RLPreset:
     state_loop: LoopConfig
     finetune_epochs: int
     """Epochs of each curriculum stage after the first (the first trains loop.epochs)."""
+    stage_epochs: dict = field(default_factory=dict)
+    """Stage name -> its epochs, where it differs from the rule above (``--set stage_epochs='{"distractors": 10}'``)."""
 
 
 ORIGINAL_DDPG = DDPGConfig()  # lr 1e-3, batch 128, gamma 0.98, tau 0.05, action L2 1, eps 0.2, noise 0.01
@@ -113,8 +115,8 @@ PRESET_CONFIGS = {
         state_loop=LoopConfig(epochs=40, cycles_per_epoch=10, episodes_per_cycle=10, updates_per_cycle=40, n_envs=2,
                               eval_episodes=20),
         # 12 epochs (~48k env steps, ~18 min of training + 100 evaluation episodes per epoch) for the first
-        # stage, 5 for each later one.
-        finetune_epochs=5,
+        # stage, 5 for each later one, 10 for the distractor stage (its curves still rose after 5: README).
+        finetune_epochs=5, stage_epochs={"distractors": 10},
     ),
     # The original: epoch = 20 cycles x (800 env steps + 40 gradient steps), HER 'final' k = 1.
     "paper": RLPreset(
@@ -131,7 +133,8 @@ PRESET_CONFIGS = {
 
 def apply_settings(preset: RLPreset, settings: list[str]) -> RLPreset:
     """``SECTION.FIELD=VALUE`` overrides of a preset (``--set``): sections agent, ddpg, her, loop,
-    state_agent, state_ddpg, state_loop, or finetune_epochs alone. VALUE is JSON (numbers, true,
+    state_agent, state_ddpg, state_loop, stage_epochs (``stage_epochs.distractors=10``), or finetune_epochs
+    alone. VALUE is JSON (numbers, true,
     null, [a, b]) or a bare string."""
     sections = {f.name for f in fields(RLPreset)}
     for item in settings:
@@ -150,6 +153,9 @@ def apply_settings(preset: RLPreset, settings: list[str]) -> RLPreset:
             preset = replace(preset, **{section: value})
             continue
         cfg = getattr(preset, section)
+        if isinstance(cfg, dict):  # stage_epochs.<stage>=N
+            preset = replace(preset, **{section: {**cfg, name: value}})
+            continue
         names = {f.name for f in fields(cfg)}
         if name not in names:
             raise AgentConfigError(f"--set {item!r}: {section} has no field {name!r}; fields: {sorted(names)}")
@@ -157,6 +163,15 @@ def apply_settings(preset: RLPreset, settings: list[str]) -> RLPreset:
             preset = replace(preset, **{section: replace(cfg, **{name: value})})
         except (TypeError, ValueError) as e:
             raise AgentConfigError(f"--set {item!r}: {e}") from None
+    if not isinstance(preset.stage_epochs, dict):
+        raise AgentConfigError(f"stage_epochs must be a JSON object of stage -> epochs, e.g. "
+                               f"--set stage_epochs='{{\"distractors\": 10}}', got {preset.stage_epochs!r}")
+    stages = {st.name for _, chain in VARIANTS.values() for st in chain}
+    for name, epochs in preset.stage_epochs.items():
+        if name not in stages:
+            raise AgentConfigError(f"stage_epochs: no curriculum has a stage {name!r}; stages: {sorted(stages)}")
+        if not isinstance(epochs, int) or epochs < 1:
+            raise AgentConfigError(f"stage_epochs.{name}: epochs must be an integer >= 1, got {epochs!r}")
     return preset
 
 
@@ -195,8 +210,9 @@ def agent_config_of(record: dict) -> AgentConfig:
     return AgentConfig(**fields_)
 
 
-def make_agent(agent_cfg: AgentConfig, ddpg_cfg: DDPGConfig, env, seed: int = 0) -> DDPGAgent:
-    """A DDPGAgent shaped for ``env`` (a privileged critic reads the env's ``privileged`` vector)."""
+def make_agent(agent_cfg: AgentConfig, ddpg_cfg: DDPGConfig, env, seed: int = 0, device: str = "cpu") -> DDPGAgent:
+    """A DDPGAgent shaped for ``env`` (a privileged critic reads the env's ``privileged`` vector), its networks
+    on ``device`` ('auto', 'cpu', 'cuda')."""
     env = env.unwrapped
     space = env.observation_space
     image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
@@ -206,12 +222,13 @@ def make_agent(agent_cfg: AgentConfig, ddpg_cfg: DDPGConfig, env, seed: int = 0)
     return DDPGAgent(agent_cfg, ddpg_cfg, space["observation"].shape[0], space["desired_goal"].shape[0],
                      env.action_space.shape[0], layout_of(env), image_shape, seed=seed,
                      privileged_layout=privileged_layout_of(env) if priv else None,
-                     privileged_dim=space["privileged"].shape[0] if priv else 0)
+                     privileged_dim=space["privileged"].shape[0] if priv else 0, device=device)
 
 
-def load_policy(checkpoint: Path, env) -> tuple[DDPGAgent, dict]:
-    """The trained agent of a `make rl` checkpoint, for acting in ``env`` (its config record too).
-    A checkpoint whose observation or image size differs from the env's is refused."""
+def load_policy(checkpoint: Path, env, device: str = "cpu") -> tuple[DDPGAgent, dict]:
+    """The trained agent of a `make rl` checkpoint (written on any device), for acting in ``env`` on
+    ``device`` (its config record too). A checkpoint whose observation or image size differs from the
+    env's is refused."""
     from control.agents.train import load_checkpoint
 
     ck = load_checkpoint(checkpoint)
@@ -221,7 +238,7 @@ def load_policy(checkpoint: Path, env) -> tuple[DDPGAgent, dict]:
         # acting needs the actor only; the critic's shape comes from the training env's fields
         env = gym.make(env.unwrapped.spec.id if env.unwrapped.spec else "control.envs:OccludedPush-v0",
                        config=env.unwrapped.config, privileged_state=True)
-    agent = make_agent(agent_cfg, ddpg_cfg, env)
+    agent = make_agent(agent_cfg, ddpg_cfg, env, device=device)
     try:
         agent.load_state_dict(state, optimizers=False)
     except AgentConfigError as e:
@@ -230,9 +247,10 @@ def load_policy(checkpoint: Path, env) -> tuple[DDPGAgent, dict]:
 
 
 def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir: Path, overrides: dict,
-                record_extra: dict | None = None) -> tuple[Trainer, dict]:
+                record_extra: dict | None = None, device: str = "cpu") -> tuple[Trainer, dict]:
     """The trainer of one curriculum stage and the record that its config.json and checkpoints carry
-    (``record_extra``: what the caller adds, e.g. git sha and versions). ``overrides``: LoopConfig fields."""
+    (``record_extra``: what the caller adds, e.g. git sha and versions). ``overrides``: LoopConfig fields.
+    ``device``: where the updates run (collection workers act on the CPU)."""
     arch, _ = VARIANTS[variant]
     is_state = arch == "state"
     agent_cfg = replace(preset.state_agent if is_state else preset.agent, architecture=arch,
@@ -241,6 +259,8 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
     loop_cfg = preset.state_loop if is_state else preset.loop
     if stage.finetune:
         loop_cfg = replace(loop_cfg, epochs=preset.finetune_epochs)
+    if stage.name in preset.stage_epochs:
+        loop_cfg = replace(loop_cfg, epochs=int(preset.stage_epochs[stage.name]))
     loop_cfg = replace(loop_cfg, **overrides)
     vis = stage.env_kwargs.get("visibility_reward", 0.0)
     ddpg_cfg = replace(ddpg_cfg, target_clip=(-1.0 / (1 - ddpg_cfg.gamma), vis / (1 - ddpg_cfg.gamma)))
@@ -252,12 +272,13 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
     reward_env = make_env().unwrapped
     space = reward_env.observation_space
     image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
-    agent = make_agent(agent_cfg, ddpg_cfg, reward_env, seed=seed)
+    agent = make_agent(agent_cfg, ddpg_cfg, reward_env, seed=seed, device=device)
     replay = EpisodeReplay(her_cfg, reward_env.config.max_episode_steps, space["observation"].shape[0],
                            space["desired_goal"].shape[0], reward_env.action_space.shape[0], image_shape,
                            ddpg_cfg.batch_size, privileged_dim=agent.dims.get("privileged", 0))
     record = {"variant": variant, "stage": to_dict(stage), "agent": to_dict(agent_cfg), "ddpg": to_dict(ddpg_cfg),
-              "her": to_dict(her_cfg), "loop": to_dict(loop_cfg), "seed": seed, **(record_extra or {})}
+              "her": to_dict(her_cfg), "loop": to_dict(loop_cfg), "seed": seed, "device": str(agent.device),
+              **(record_extra or {})}
     trainer = Trainer(make_env, (reward_env.compute_reward, reward_env.compute_terminated), agent, replay, loop_cfg,
                       run_dir, record, seed=seed)
     return trainer, record
@@ -330,21 +351,25 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
                      settings: Sequence[str] = (), tag: str = "", resume: Path | None = None,
                      stage: str | None = None, init: Path | None = None,
                      progress: Callable[[], Callable | None] | None = cycle_progress,
-                     log: Callable[[str], None] = print) -> list[dict]:
+                     log: Callable[[str], None] = print, device: str = "auto") -> list[dict]:
     """Train ``variant`` at ``preset`` (a key of PRESET_CONFIGS, changed by ``settings``, SECTION.FIELD=VALUE
     as `apply_settings`) through its curriculum, each stage in its folder under ``root`` (a preset's
     artifacts folder; `stage_dir`). A stage starts from the previous stage's checkpoint (weights +
     normaliser), or from ``init`` for the first; finished stages are skipped and an interrupted one resumes
     from its last epoch. ``resume``: a stage folder to continue (its config.json names the stage; the
     stages before it are taken as done). ``stage``: train only this one. ``overrides``: LoopConfig fields
-    (epochs, n_envs). ``progress``: called once per stage for the trainer's per-cycle callback.
+    (epochs, n_envs). ``progress``: called once per stage for the trainer's per-cycle callback. ``device``:
+    where the updates run ('auto': CUDA when torch sees a GPU).
     Returns one summary per stage trained (stage, epochs, env_steps, wall_s, dir), which it also logs.
     Raises ExperimentError (unknown variant or stage), AgentConfigError (a bad setting or checkpoint),
     FileNotFoundError, NonFiniteLossError."""
     from data.io import repo_relative, run_info, write_json
 
+    from perception.devices import resolve_device
+
     if variant not in VARIANTS:
         raise ExperimentError(f"unknown variant {variant!r}; choose one of {sorted(VARIANTS)}")
+    device = resolve_device(device)  # before any env is made
     preset_cfg = apply_settings(PRESET_CONFIGS[preset], list(settings))
     _, stages = VARIANTS[variant]
     names = [s.name for s in stages]
@@ -359,7 +384,8 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         if skip:
             previous = run_dir / "checkpoint.pt"
             continue
-        trainer, record = build_stage(variant, st, preset_cfg, seed, run_dir, dict(overrides or {}), run_info())
+        trainer, record = build_stage(variant, st, preset_cfg, seed, run_dir, dict(overrides or {}), run_info(),
+                                      device=device)
         record["settings"], record["tag"] = list(settings), tag
         write_json(run_dir / "config.json", record, default=str)
         log(f"== {variant} / {st.name} (seed {seed}) -> {run_dir}")

@@ -20,6 +20,7 @@ import torch
 
 from data.io import replace_atomically, repo_relative, run_info, write_bytes, write_json
 from perception.coco_data import CocoCubeDataset
+from perception.devices import resolve_device
 from perception.detector_train import (
     VISIBILITY_BINS, TrainConfig, calibrate, coco_ap, fit, iterations_per_epoch, latest_checkpoint,
     per_image_outcomes, predict, rate_by_visibility,
@@ -171,7 +172,7 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
                         dataset_root: Path, manifest: dict, out: Path, seed: int, *, preset_name: str,
                         weights: Path | None = None, torchvision_coco: bool = False, eval_only: bool = False,
                         log: Callable[[str], None] = print, warn: Callable[[str], None] = _warn_to_stderr,
-                        progress: ProgressFactory | None = None) -> dict:
+                        progress: ProgressFactory | None = None, device: str = "cpu") -> dict:
     """`make detector` after its arguments: train the detector of ``model_cfg`` with ``train_cfg`` on the
     dataset at ``dataset_root`` (already opened: ``manifest`` is its dataset.json, which gives the table
     top for the lifting errors) into ``out``, resuming from its last.pt (or last.prev.pt, one line to
@@ -180,6 +181,7 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
     ``score_threshold``, calibrate the simulated detector (calibration.json), plot
     (detection_rate_vs_v.png, predictions.png) and write metrics.json, which it returns.
 
+    ``device``: 'auto', 'cpu' or 'cuda' (perception.devices.resolve_device) for training and evaluation.
     Seeds torch's global RNG with ``seed`` (the model's initial weights and the proposal samplers draw from
     it) and turns on flushing of denormal floats (they appear as the weights train and slow CPU kernels,
     ~25 % measured here); the number of threads is the caller's. ``log``: the resume line; ``progress``:
@@ -189,6 +191,7 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
     ``eval_only`` without a checkpoint), WeightsError (an unreadable checkpoint or init file, init weights of
     another backbone), NonFiniteLossError (training diverged)."""
     dataset_root, out = Path(dataset_root), Path(out)
+    device = resolve_device(device)
     torch.set_flush_denormal(True)
     torch.manual_seed(seed)
     train = CocoCubeDataset(dataset_root, "train")  # fit() draws the flips from (seed, epoch)
@@ -215,6 +218,7 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
 
     info = run_info(dataset=repo_relative(dataset_root), dataset_info=manifest.get("info", {}), preset=preset_name,
                     seed=seed)
+    model.to(device)  # weights were read onto the CPU; fit() loads its checkpoint into the moved model
     if eval_only or (found and found.state["epoch"] >= train_cfg.epochs):
         model.load_state_dict(found.state["model"])
     else:

@@ -95,6 +95,7 @@ def train_one_epoch(model, optimizer, loader, cfg: TrainConfig, epoch: int, star
     """At most ``max_iterations`` (default ``iters_per_epoch``) steps over ``loader``; the learning rate
     follows the global iteration, ``start_iteration`` onwards, for epochs of ``iters_per_epoch``."""
     model.train()
+    device = next(model.parameters()).device
     sums: dict[str, float] = {}
     n = 0
     iteration = start_iteration
@@ -105,7 +106,8 @@ def train_one_epoch(model, optimizer, loader, cfg: TrainConfig, epoch: int, star
         lr = lr_at(cfg, iteration, iters_per_epoch)
         for g in optimizer.param_groups:
             g["lr"] = lr
-        losses = model(list(images), list(targets))
+        losses = model([im.to(device) for im in images],
+                       [{k: v.to(device) if torch.is_tensor(v) else v for k, v in t.items()} for t in targets])
         loss = sum(losses.values())
         values = {k: float(v.detach()) for k, v in losses.items()}
         if not math.isfinite(float(loss.detach())):
@@ -317,12 +319,14 @@ def _read_csv(path: Path) -> list[dict]:
 def predict(model, dataset, batch_size: int = 32, on_batch: Callable[[int], None] | None = None) -> list[dict]:
     """Predictions for every image of ``dataset``: image_id, boxes (xyxy), scores."""
     model.eval()
+    device = next(model.parameters()).device
     out = []
     for start in range(0, len(dataset), batch_size):
         items = [dataset[i] for i in range(start, min(start + batch_size, len(dataset)))]
-        preds = model([im for im, _ in items])
+        preds = model([im.to(device) for im, _ in items])
         for (_, target), p in zip(items, preds):
-            out.append({"image_id": target["image_id"], "boxes": p["boxes"].numpy(), "scores": p["scores"].numpy()})
+            out.append({"image_id": target["image_id"], "boxes": p["boxes"].cpu().numpy(),
+                        "scores": p["scores"].cpu().numpy()})
         if on_batch:
             on_batch(len(items))
     return out

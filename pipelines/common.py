@@ -65,7 +65,7 @@ class _LogProgress:
 def detector_stage(preset: str, *, seed: int = 0, dataset_root: Path | None = None, out: Path | None = None,
                    threads: int = 2, weights: Path | None = None, torchvision_coco: bool = False,
                    backbone: str | None = None, epochs: int | None = None, checkpoint_every_s: float | None = None,
-                   score_threshold: float | None = None, eval_only: bool = False) -> int:
+                   score_threshold: float | None = None, eval_only: bool = False, device: str = "auto") -> int:
     """The detector stage as `make detector` and `make pipeline` run it: resolve the preset with the
     command line's overrides, open the dataset, `perception.detector_stage.train_and_calibrate`, print the
     headline metrics. Returns 0, 2 (a mistake the user can fix, said in one line) or 3 (training diverged)."""
@@ -78,6 +78,7 @@ def detector_stage(preset: str, *, seed: int = 0, dataset_root: Path | None = No
         DetectorStageError, headline_metrics, resolve_detector_preset, train_and_calibrate,
     )
     from perception.detector_train import NonFiniteLossError
+    from perception.devices import DeviceError
     from perception.frcnn import WeightsError
 
     warn = lambda line: print(f"warning: {line}", file=sys.stderr)  # noqa: E731
@@ -91,8 +92,8 @@ def detector_stage(preset: str, *, seed: int = 0, dataset_root: Path | None = No
         manifest = open_dataset(dataset_root, image_size_px=cfg.model.image_size_px)
         result = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, dataset_root, manifest, out, seed,
                                      preset_name=preset, weights=weights, torchvision_coco=torchvision_coco,
-                                     eval_only=eval_only, log=print, warn=warn, progress=progress)
-    except (DetectorStageError, DatasetError, WeightsError) as e:
+                                     eval_only=eval_only, log=print, warn=warn, progress=progress, device=device)
+    except (DetectorStageError, DatasetError, WeightsError, DeviceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except NonFiniteLossError as e:

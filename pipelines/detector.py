@@ -18,6 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, detector_stage
 
 
@@ -38,11 +39,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--score-threshold", type=float, default=None)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--eval-only", action="store_true", help="skip training: evaluate last.pt")
+    p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
+                   help="where training and evaluation compute (auto: CUDA when torch sees a GPU)")
     args = p.parse_args(argv)
     return detector_stage(args.preset, seed=args.seed, dataset_root=args.dataset, out=args.out, threads=args.threads,
                           weights=args.weights, torchvision_coco=args.torchvision_coco, backbone=args.backbone,
                           epochs=args.epochs, checkpoint_every_s=args.checkpoint_every_s,
-                          score_threshold=args.score_threshold, eval_only=args.eval_only)
+                          score_threshold=args.score_threshold, eval_only=args.eval_only,
+                          device=args.device)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from control.agents import AgentConfigError
 from control.evaluation import EVAL_PRESETS, evaluate_runs, report
+from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, artifacts_dir, progress
 
 
@@ -38,6 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--videos", type=int, default=None)
     p.add_argument("--tag", default="", help="evaluate the runs made with `make rl ARGS='--tag TAG'`")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
+                   help="where the real detector and the policies compute (auto: CUDA when torch sees a GPU)")
     args = p.parse_args(argv)
     import torch
 
@@ -49,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = replace(cfg, **{k: v for k, v in (("episodes", args.episodes), ("videos", args.videos),
                                                 ("score_threshold", args.score_threshold)) if v is not None})
         evaluate_runs(args.preset, root, args.variants, args.seeds, cfg, detector_path=args.detector,
-                      out_root=out_root, tag=args.tag, progress=progress)
+                      out_root=out_root, tag=args.tag, progress=progress, device=args.device)
     except (ValueError, FileNotFoundError, AgentConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from control.experiments import user_errors
 from control.paper import GRID, export_results, run_paper
+from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, artifacts_dir, progress
 
 
@@ -31,6 +32,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="then copy the small results (curves, configs, final policies, evaluations, table, figure, "
                         "videos) to this folder, e.g. results/cpu")
     p.add_argument("--tag", default="", help="the runs of `make rl ARGS='--tag TAG'` (rl/<variant>+<tag>/)")
+    p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
+                   help="where updates, the real detector and the policies compute (auto: CUDA when torch sees a GPU)")
     args = p.parse_args(argv)
     import torch
 
@@ -38,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     root = artifacts_dir(args.preset)
     try:
         run_paper(args.preset, root, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval, progress=progress,
-                  tag=args.tag)
+                  tag=args.tag, device=args.device)
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -21,6 +21,7 @@ from pathlib import Path
 from control.experiments import user_errors
 from control.paper import run_paper
 from data.generate import DATASET_PRESETS, build_dataset
+from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, artifacts_dir, detector_stage, progress
 
 
@@ -159,9 +160,9 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
     return checked
 
 
-def _detector_stage(preset: str, out: Path) -> int:
+def _detector_stage(preset: str, out: Path, device: str = "auto") -> int:
     """`make detector` at ``preset`` with its defaults (seed 0, 2 threads)."""
-    return detector_stage(preset, out=out)
+    return detector_stage(preset, out=out, device=device)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variant", default="cam-active-abstr")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--check", action="store_true", help="verify every stage's products at the end")
+    p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
+                   help="where the detector, the updates and the evaluation compute (auto: CUDA when torch sees a GPU)")
     args = p.parse_args(argv)
     from perception.detector_stage import DETECTOR_PRESETS
 
@@ -188,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     if (det / "metrics.json").exists() and (det / "metrics.json").stat().st_mtime >= (det / "last.pt").stat().st_mtime:
         print(f"detector already trained and evaluated ({det}); skipping")
     else:
-        rc = _detector_stage(args.preset, det)
+        rc = _detector_stage(args.preset, det, device=args.device)
         if rc:
             return rc
     stamp("3/4 rl + 4/4 eval-real-detector")
@@ -196,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(2)  # the evaluation's (eval-real-detector --threads); training sets its own
     try:
-        run_paper(args.preset, artifacts_dir(args.preset), [args.variant], [args.seed], progress=progress)
+        run_paper(args.preset, artifacts_dir(args.preset), [args.variant], [args.seed], progress=progress,
+                  device=args.device)
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

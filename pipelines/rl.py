@@ -19,6 +19,7 @@ from pathlib import Path
 from control.agents import AgentConfigError
 from control.agents.ddpg import NonFiniteLossError
 from control.experiments import VARIANTS, ExperimentError, read_stage_record, train_curriculum
+from perception.devices import DEVICE_CHOICES, DeviceError
 from pipelines.common import PRESETS, artifacts_dir
 
 
@@ -35,6 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override one number of the preset, e.g. --set agent.critic=privileged --set ddpg.batch_size=256 "
                         "(recorded in config.json); repeatable")
+    p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
+                   help="where the updates run (auto: CUDA when torch sees a GPU); collection acts on the CPU")
     p.add_argument("--tag", default="", help="run folder <variant>+<tag> (keeps an ablation apart from the preset's run)")
     args = p.parse_args(argv)
     overrides = {k: v for k, v in (("epochs", args.epochs), ("n_envs", args.n_envs)) if v is not None}
@@ -45,8 +48,9 @@ def main(argv: list[str] | None = None) -> int:
             args.settings = args.settings or rec.get("settings", [])
             args.tag = args.tag or rec.get("tag", "")
         train_curriculum(args.variant, args.preset, args.seed, artifacts_dir(args.preset), overrides=overrides,
-                         settings=args.settings, tag=args.tag, resume=args.resume, stage=args.stage, init=args.init)
-    except (ExperimentError, AgentConfigError, FileNotFoundError, NonFiniteLossError) as e:
+                         settings=args.settings, tag=args.tag, resume=args.resume, stage=args.stage, init=args.init,
+                         device=args.device)
+    except (ExperimentError, AgentConfigError, FileNotFoundError, NonFiniteLossError, DeviceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

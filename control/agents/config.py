@@ -77,6 +77,13 @@ class AgentConfig:
     critic: str = "symmetric"
     """'symmetric' (the paper: the critic sees what the actor sees, image included); 'privileged'
     (asymmetric: the critic sees simulator truth, no image, see PrivilegedLayout)."""
+    augment_shift_px: int = 0
+    """Image augmentation in the updates: every image of a batch shifted by up to this many pixels per axis,
+    borders repeated (DrQ's random shift; 0: none, the paper). Acting sees the images as rendered."""
+    aux_weight: float = 0.0
+    """With critic='privileged': weight of an auxiliary loss on the actor's image encoder, a linear head that
+    predicts the cube's xy relative to the camera and its visible fraction (simulator truth) from the
+    image embedding (0: none)."""
     camera_override: CameraPolicy | None = None
     """None: the architecture decides (ArchSpec.camera); CameraPolicy.STATIC ('static'): camera action
     forced to zero (the curriculum's static-camera pretraining of an active agent); RANDOM ('random'):
@@ -101,6 +108,10 @@ class AgentConfig:
             raise AgentConfigError(f"weight_init must be 'original' or 'torch', got {self.weight_init!r}")
         if self.critic not in ("symmetric", "privileged"):
             raise AgentConfigError(f"critic must be 'symmetric' or 'privileged', got {self.critic!r}")
+        if self.augment_shift_px < 0 or self.aux_weight < 0:
+            raise AgentConfigError("augment_shift_px and aux_weight must be >= 0")
+        if self.aux_weight > 0 and self.critic != "privileged":
+            raise AgentConfigError("aux_weight > 0 needs critic='privileged' (its targets are simulator truth)")
         override = CameraPolicy.parse(self.camera_override, name="camera_override", allowed=CAMERA_OVERRIDES,
                                       optional=True, error=AgentConfigError)
         object.__setattr__(self, "camera_override", override)
@@ -131,8 +142,21 @@ class DDPGConfig:
     camera from a random walk on every step while the hand explores with more noise."""
     norm_std_floor: float = 0.1
     norm_clip: float = 5.0
+    twin_critics: bool = False
+    """TD3 (Fujimoto et al. 2018): two critics, the TD target from the smaller of their targets' values;
+    the actor follows the first. False: DDPG's one critic (the paper)."""
+    target_noise: float = 0.0
+    """TD3's target policy smoothing: N(0, target_noise) on the target actor's action, clipped to
+    +-target_noise_clip, on the action parts the actor moves (0: none, the paper; TD3: 0.2)."""
+    target_noise_clip: float = 0.5
+    policy_delay: int = 1
+    """The actor (and the targets) step once per ``policy_delay`` critic steps (1: every step, the paper; TD3: 2)."""
+    n_step: int = 1
+    """TD targets from n-step returns inside the episode, under the relabelled goal (1: one step, the paper)."""
 
     def __post_init__(self) -> None:
+        if self.target_noise < 0 or self.target_noise_clip < 0 or self.policy_delay < 1 or self.n_step < 1:
+            raise AgentConfigError("target_noise and target_noise_clip must be >= 0, policy_delay and n_step >= 1")
         if not 0 < self.gamma < 1:
             raise AgentConfigError(f"gamma must be in (0, 1), got {self.gamma}")
         if not 0 < self.tau <= 1:

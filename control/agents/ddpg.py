@@ -13,13 +13,17 @@ from control.agents.architectures import ARCHITECTURES
 from control.agents.config import (
     AgentConfig, AgentConfigError, DDPGConfig, ObservationLayout, PrivilegedLayout, to_dict,
 )
-from control.agents.networks import Actor, Critic, feature_dim, privileged_features, vector_features
+from control.agents.networks import (
+    Actor, Critic, feature_dim, privileged_features, random_shift, vector_features,
+)
 from control.agents.replay import Batch, Normalizer
 from control.camera import CameraPolicy
+from perception.devices import resolve_device
 
 
 #: What a checkpoint written before these identity fields existed was (this project's first wave).
-LEGACY_IDENTITY = {"critic": "symmetric", "image_merge": "after_first", "camera_in_features": True}
+LEGACY_IDENTITY = {"critic": "symmetric", "image_merge": "after_first", "camera_in_features": True,
+                   "twin_critics": False, "aux_head": False}
 
 
 class NonFiniteLossError(RuntimeError):
@@ -29,9 +33,17 @@ class NonFiniteLossError(RuntimeError):
 class DDPGAgent:
     def __init__(self, agent_cfg: AgentConfig, ddpg_cfg: DDPGConfig, obs_dim: int, goal_dim: int, action_dim: int,
                  layout: ObservationLayout | None, image_shape: tuple[int, ...] | None, seed: int = 0,
-                 privileged_layout: PrivilegedLayout | None = None, privileged_dim: int = 0):
+                 privileged_layout: PrivilegedLayout | None = None, privileged_dim: int = 0,
+                 device: str | torch.device = "cpu"):
         """``privileged_layout`` / ``privileged_dim``: the env's simulator-truth vector, needed by
-        ``AgentConfig.critic='privileged'`` (the critic reads it instead of the actor's inputs)."""
+        ``AgentConfig.critic='privileged'`` (the critic reads it instead of the actor's inputs).
+        ``device``: where the networks live and compute ('auto', 'cpu', 'cuda'); inputs are numpy arrays
+        and actions come back as numpy arrays whatever the device."""
+        self.init_args = {"agent_cfg": agent_cfg, "ddpg_cfg": ddpg_cfg, "obs_dim": obs_dim, "goal_dim": goal_dim,
+                          "action_dim": action_dim, "layout": layout, "image_shape": image_shape, "seed": seed,
+                          "privileged_layout": privileged_layout, "privileged_dim": privileged_dim}
+        """What builds a copy of this agent (`acting_copy`; collection workers)."""
+        self.device = resolve_device(device)
         self.cfg, self.ddpg, self.layout = agent_cfg, ddpg_cfg, layout
         self.privileged_layout = privileged_layout if agent_cfg.critic == "privileged" else None
         self.spec = ARCHITECTURES[agent_cfg.architecture]
@@ -50,41 +62,61 @@ class DDPGAgent:
         in_dim = feature_dim(self.spec.features, obs_dim, goal_dim, layout, agent_cfg.camera_in_features)
         self.actor = Actor(self.spec, agent_cfg, in_dim, action_dim, layout)
         if self.privileged_layout is None:
-            self.critic = Critic(self.spec, agent_cfg, in_dim, action_dim)
+            critic_args = (self.spec, agent_cfg, in_dim, action_dim)
             self.critic_normalizer = None
         else:
             critic_dim = int(privileged_features(torch.zeros(1, privileged_dim), torch.zeros(1, goal_dim),
                                                  self.privileged_layout).shape[-1])
-            self.critic = Critic(self.spec, agent_cfg, critic_dim, action_dim, image=False)
+            critic_args = (self.spec, agent_cfg, critic_dim, action_dim, False)
             self.critic_normalizer = Normalizer(critic_dim, ddpg_cfg.norm_std_floor, ddpg_cfg.norm_clip)
+        self.critic = Critic(*critic_args)
+        # TD3's second critic: the same network with its own initial weights (drawn after the first's)
+        self.critic2 = Critic(*critic_args) if ddpg_cfg.twin_critics else None
+        self.actor.to(self.device)
+        self.critic.to(self.device)
         self.actor_target, self.critic_target = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
-        for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
+        self.critic2_target = None
+        if self.critic2 is not None:
+            self.critic2.to(self.device)
+            self.critic2_target = copy.deepcopy(self.critic2)
+        for p in (*self.actor_target.parameters(), *self.critic_target.parameters(),
+                  *(self.critic2_target.parameters() if self.critic2_target is not None else ())):
             p.requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=ddpg_cfg.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=ddpg_cfg.critic_lr)
+        # the auxiliary head on the actor's image embedding: cube xy relative to the camera, visible fraction
+        self.aux_head = None
+        if agent_cfg.aux_weight > 0 and self.spec.image:
+            self.aux_head = torch.nn.Linear(agent_cfg.hidden, 3).to(self.device)
+        self.actor_opt = torch.optim.Adam(list(self.actor.parameters())
+                                          + (list(self.aux_head.parameters()) if self.aux_head is not None else []),
+                                          lr=ddpg_cfg.actor_lr)
+        self.critic_opt = torch.optim.Adam(self._critic_parameters(), lr=ddpg_cfg.critic_lr)
         self.normalizer = Normalizer(in_dim, ddpg_cfg.norm_std_floor, ddpg_cfg.norm_clip)
         self.rng = np.random.default_rng(seed)
         self.updates = 0
 
+    def _critic_parameters(self) -> list:
+        return list(self.critic.parameters()) + (list(self.critic2.parameters()) if self.critic2 is not None else [])
+
     # ------------------------------------------------------------------ features and actions
+    def _tensor(self, x, dtype=torch.float32) -> torch.Tensor:
+        return torch.as_tensor(x, dtype=dtype, device=self.device)
+
     def _features(self, obs, goal) -> torch.Tensor:
-        return vector_features(self.spec.features, torch.as_tensor(obs, dtype=torch.float32),
-                               torch.as_tensor(goal, dtype=torch.float32), self.layout, self.cfg.camera_in_features)
+        return vector_features(self.spec.features, self._tensor(obs), self._tensor(goal), self.layout,
+                               self.cfg.camera_in_features)
 
     def _critic_features(self, privileged, goal) -> torch.Tensor:
-        return privileged_features(torch.as_tensor(privileged, dtype=torch.float32),
-                                   torch.as_tensor(goal, dtype=torch.float32), self.privileged_layout)
+        return privileged_features(self._tensor(privileged), self._tensor(goal), self.privileged_layout)
 
     def update_normalizers(self, obs: np.ndarray, goal: np.ndarray, privileged: np.ndarray | None) -> None:
         """Feed the running statistics with one episode's (relabelled) inputs."""
         with torch.no_grad():
-            self.normalizer.update(self._features(obs, goal).numpy())
+            self.normalizer.update(self._features(obs, goal).cpu().numpy())
             if self.critic_normalizer is not None:
-                self.critic_normalizer.update(self._critic_features(privileged, goal).numpy())
+                self.critic_normalizer.update(self._critic_features(privileged, goal).cpu().numpy())
 
     def _normalise(self, x: torch.Tensor, normalizer: Normalizer) -> torch.Tensor:
-        mean = torch.as_tensor(normalizer.mean, dtype=torch.float32)
-        std = torch.as_tensor(normalizer.std, dtype=torch.float32)
+        mean, std = self._tensor(normalizer.mean), self._tensor(normalizer.std)
         c = self.ddpg.norm_clip
         return ((x - mean) / std).clamp(-c, c)
 
@@ -97,7 +129,7 @@ class DDPGAgent:
     def _image(self, image) -> torch.Tensor | None:
         if not self.spec.image or image is None:
             return None
-        return torch.as_tensor(image)
+        return torch.as_tensor(image, device=self.device)
 
     @property
     def camera_policy(self) -> CameraPolicy:
@@ -111,15 +143,15 @@ class DDPGAgent:
         B, A = grip_pre.shape[0], self.dims["action"]
         g0, g1 = self.layout.gripper_action
         c0, c1 = self.layout.camera_action
-        parts = torch.zeros(B, A)
-        parts = parts.index_copy(1, torch.arange(g0, g1), torch.tanh(grip_pre))
+        parts = torch.zeros(B, A, device=grip_pre.device)
+        parts = parts.index_copy(1, torch.arange(g0, g1, device=grip_pre.device), torch.tanh(grip_pre))
         if self.camera_policy is CameraPolicy.ACTIVE and cam_pre is not None:
             cam = torch.tanh(cam_pre)
         elif self.camera_policy is CameraPolicy.RANDOM and camera_fill is not None:
             cam = camera_fill
         else:
-            cam = torch.zeros(B, c1 - c0)
-        return parts.index_copy(1, torch.arange(c0, c1), cam)
+            cam = torch.zeros(B, c1 - c0, device=grip_pre.device)
+        return parts.index_copy(1, torch.arange(c0, c1, device=grip_pre.device), cam)
 
     def _pretanh_l2(self, grip_pre, cam_pre) -> torch.Tensor:
         """On every head the actor has: an unused camera head (static or random pretraining) is held
@@ -127,11 +159,11 @@ class DDPGAgent:
         sq = [grip_pre.pow(2)] + ([cam_pre.pow(2)] if cam_pre is not None else [])
         return torch.cat(sq, dim=-1).mean()
 
-    def _random_camera(self, n: int) -> torch.Tensor | None:
+    def _random_camera(self, n: int, rng: np.random.Generator | None = None) -> torch.Tensor | None:
         if self.camera_policy is not CameraPolicy.RANDOM:
             return None
         c0, c1 = self.layout.camera_action
-        return torch.as_tensor(self.rng.uniform(-1, 1, (n, c1 - c0)), dtype=torch.float32)
+        return self._tensor((self.rng if rng is None else rng).uniform(-1, 1, (n, c1 - c0)))
 
     def _noise_scale(self, action_dim: int) -> np.ndarray:
         scale = np.full(action_dim, self.ddpg.noise_std)
@@ -140,15 +172,19 @@ class DDPGAgent:
         return scale
 
     @torch.no_grad()
-    def act(self, obs: np.ndarray, goal: np.ndarray, image: np.ndarray | None, explore: bool) -> np.ndarray:
-        """Actions for a batch of observations (deterministic when explore is False)."""
+    def act(self, obs: np.ndarray, goal: np.ndarray, image: np.ndarray | None, explore: bool,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        """Actions for a batch of observations (deterministic when explore is False). ``rng``: where the
+        exploration and a random camera draw from (default: the agent's own generator); the collection
+        workers give each episode its own, so an episode does not depend on which worker ran it."""
+        rng = self.rng if rng is None else rng
         self.actor.train(self.cfg.batch_norm == "always_batch")
         grip, cam = self.actor(self._vec(obs, goal), self._image(image))
-        a = self._assemble(grip, cam, self._random_camera(len(obs))).numpy().astype(np.float64)
+        a = self._assemble(grip, cam, self._random_camera(len(obs), rng)).cpu().numpy().astype(np.float64)
         if explore:
-            a = np.clip(a + self._noise_scale(a.shape[1]) * self.rng.normal(size=a.shape), -1, 1)
-            rand = self.rng.uniform(size=len(a)) < self.ddpg.random_eps
-            a[rand] = self.rng.uniform(-1, 1, size=(int(rand.sum()), a.shape[1]))
+            a = np.clip(a + self._noise_scale(a.shape[1]) * rng.normal(size=a.shape), -1, 1)
+            rand = rng.uniform(size=len(a)) < self.ddpg.random_eps
+            a[rand] = rng.uniform(-1, 1, size=(int(rand.sum()), a.shape[1]))
             # A static-camera architecture never moves its camera. Static-camera pretraining of an active
             # agent (camera_override=STATIC) zeroes the camera inside the actor and explores after
             # that, as the original did: exploration moves the camera and the critic learns camera actions.
@@ -157,58 +193,114 @@ class DDPGAgent:
         return a
 
     # ------------------------------------------------------------------ learning
-    def update(self, batch: Batch) -> dict[str, float]:
-        d = self.ddpg
+    def _inputs(self, batch: Batch):
+        """The actor's and the critic's (normalised) inputs at t and t + 1."""
         vec, next_vec = self._vec(batch.obs, batch.goal), self._vec(batch.next_obs, batch.goal)
         img, next_img = self._image(batch.image), self._image(batch.next_image)
-        action = torch.as_tensor(batch.action, dtype=torch.float32)
-        reward = torch.as_tensor(batch.reward, dtype=torch.float32)
-        terminal = torch.as_tensor(batch.terminal, dtype=torch.float32)
         if self.critic_normalizer is None:
-            c_vec, c_next_vec, c_img, c_next_img = vec, next_vec, img, next_img
-        else:
-            if batch.privileged is None:
-                raise AgentConfigError("the privileged critic needs the replay's privileged states "
-                                       "(EpisodeReplay(..., privileged_dim=...))")
-            c_vec, c_next_vec = self._critic_vec(batch.privileged, batch.goal), self._critic_vec(batch.next_privileged, batch.goal)
-            c_img = c_next_img = None
+            return vec, next_vec, img, next_img, vec, next_vec, img, next_img
+        if batch.privileged is None:
+            raise AgentConfigError("the privileged critic needs the replay's privileged states "
+                                   "(EpisodeReplay(..., privileged_dim=...))")
+        c_vec, c_next_vec = self._critic_vec(batch.privileged, batch.goal), self._critic_vec(batch.next_privileged, batch.goal)
+        return vec, next_vec, img, next_img, c_vec, c_next_vec, None, None
+
+    @torch.no_grad()
+    def _td_target(self, next_vec, next_img, c_next_vec, c_next_img, reward, terminal, discount=None) -> torch.Tensor:
+        """r + gamma (1 - terminal) Q'(s', pi'(s')) (TD3: the smaller of the two target critics, the target
+        action smoothed), clipped to target_clip; n-step batches: R + discount Q'(s_{t+m}, ...)."""
+        d = self.ddpg
         targets_train = self.cfg.batch_norm == "always_batch"
-        with torch.no_grad():
-            self.actor_target.train(targets_train)
-            self.critic_target.train(targets_train)
-            g, c = self.actor_target(next_vec, next_img)
-            next_action = self._assemble(g, c, self._random_camera(len(reward)))
-            y = reward + d.gamma * (1.0 - terminal) * self.critic_target(c_next_vec, c_next_img, next_action)
-            if d.target_clip is not None:
-                y = y.clamp(*d.target_clip)
+        self.actor_target.train(targets_train)
+        self.critic_target.train(targets_train)
+        g, c = self.actor_target(next_vec, next_img)
+        next_action = self._smooth(self._assemble(g, c, self._random_camera(len(reward))))
+        next_q = self.critic_target(c_next_vec, c_next_img, next_action)
+        if self.critic2_target is not None:
+            self.critic2_target.train(targets_train)
+            next_q = torch.minimum(next_q, self.critic2_target(c_next_vec, c_next_img, next_action))
+        y = reward + (d.gamma * (1.0 - terminal) if discount is None else discount) * next_q
+        return y.clamp(*d.target_clip) if d.target_clip is not None else y
+
+    def td_targets(self, batch: Batch) -> torch.Tensor:
+        """The TD targets that `update` regresses the critic(s) on for ``batch``."""
+        _, next_vec, _, next_img, _, c_next_vec, _, c_next_img = self._inputs(batch)
+        return self._td_target(next_vec, next_img, c_next_vec, c_next_img, self._tensor(batch.reward),
+                               self._tensor(batch.terminal), self._discount(batch))
+
+    def _discount(self, batch: Batch) -> torch.Tensor | None:
+        return None if batch.discount is None else self._tensor(batch.discount)
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        d = self.ddpg
+        vec, next_vec, img, next_img, c_vec, c_next_vec, c_img, c_next_img = self._inputs(batch)
+        if self.cfg.augment_shift_px and img is not None:
+            pad = self.cfg.augment_shift_px
+            img, next_img = random_shift(img, pad), random_shift(next_img, pad)
+            if c_img is not None:  # a symmetric critic sees the same shifted images
+                c_img, c_next_img = img, next_img
+        action = self._tensor(batch.action)
+        y = self._td_target(next_vec, next_img, c_next_vec, c_next_img, self._tensor(batch.reward),
+                            self._tensor(batch.terminal), self._discount(batch))
         self.critic.train()
         embedding = self.critic.embed(c_img)
         q = self.critic(c_vec, c_img, action, embedding=embedding)
         critic_loss = (q - y).pow(2).mean()
+        if self.critic2 is not None:
+            self.critic2.train()
+            critic_loss = critic_loss + (self.critic2(c_vec, c_img, action) - y).pow(2).mean()
+        step_actor = (self.updates + 1) % d.policy_delay == 0
 
         self.actor.train()
-        g, c = self.actor(vec, img)
+        actor_emb = self.actor.encoder(img) if (self.aux_head is not None and img is not None) else None
+        g, c = self.actor(vec, img, embedding=actor_emb)
         camera_fill = None
         if self.camera_policy is CameraPolicy.RANDOM and self.layout is not None:
             camera_fill = action[:, self.layout.camera_action[0] : self.layout.camera_action[1]]  # what was executed
         pi = self._assemble(g, c, camera_fill)
         actor_loss = -self.critic(c_vec, c_img, pi, embedding=self._actor_loss_embedding(embedding)).mean() \
             + d.action_l2 * self._pretanh_l2(g, c)
-        values = {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
-                  "q_mean": float(q.detach().mean())}
+        if actor_emb is not None:
+            actor_loss = actor_loss + self.cfg.aux_weight * self._aux_loss(actor_emb, batch.privileged)
+        values = dict(zip(("critic_loss", "actor_loss", "q_mean"),  # one device-to-host copy
+                          torch.stack([critic_loss.detach(), actor_loss.detach(), q.detach().mean()]).tolist()))
         if not all(np.isfinite(v) for v in values.values()):
             raise NonFiniteLossError(f"non-finite DDPG losses after {self.updates} updates: {values}; "
                                      f"lower the learning rates or check rewards/observations")
         # both gradients from the same critic (before either step), each into its own network only
         self.critic_opt.zero_grad(set_to_none=True)
         self.actor_opt.zero_grad(set_to_none=True)
-        critic_loss.backward(inputs=list(self.critic.parameters()))
-        actor_loss.backward(inputs=list(self.actor.parameters()))
+        critic_loss.backward(inputs=self._critic_parameters())
+        if step_actor:
+            actor_loss.backward(inputs=list(self.actor.parameters()))
         self.critic_opt.step()
-        self.actor_opt.step()
-        self._soft_update()
+        if step_actor:
+            self.actor_opt.step()
+            self._soft_update()
         self.updates += 1
         return values
+
+    def _aux_loss(self, embedding: torch.Tensor, privileged) -> torch.Tensor:
+        """MSE of the auxiliary head against (cube xy - camera xy, visible fraction) from simulator truth."""
+        lay, p = self.privileged_layout, self._tensor(privileged)
+        target = torch.cat([p[:, lay.cube[0]:lay.cube[1]] - p[:, lay.camera[0]:lay.camera[1]],
+                            p[:, lay.rest[0]:lay.rest[0] + 1]], dim=-1)
+        return (self.aux_head(embedding) - target).pow(2).mean()
+
+    def _smooth(self, action: torch.Tensor) -> torch.Tensor:
+        """TD3's target policy smoothing on the action parts the actor moves (DDPGConfig.target_noise)."""
+        d = self.ddpg
+        if d.target_noise <= 0:
+            return action
+        noise = (torch.randn_like(action) * d.target_noise).clamp(-d.target_noise_clip, d.target_noise_clip)
+        moved = torch.zeros(action.shape[1], device=action.device)
+        if self.spec.actor == "plain" or self.layout is None:
+            moved[:] = 1.0
+        else:
+            moved[self.layout.gripper_action[0]:self.layout.gripper_action[1]] = 1.0
+            if self.camera_policy is CameraPolicy.ACTIVE:
+                moved[self.layout.camera_action[0]:self.layout.camera_action[1]] = 1.0
+        return (action + noise * moved).clamp(-1.0, 1.0)
 
     @staticmethod
     def _actor_loss_embedding(critic_embedding: torch.Tensor | None) -> torch.Tensor | None:
@@ -221,18 +313,39 @@ class DDPGAgent:
     @torch.no_grad()
     def _soft_update(self) -> None:
         tau = self.ddpg.tau
-        for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+        pairs = [(self.actor, self.actor_target), (self.critic, self.critic_target)]
+        if self.critic2 is not None:
+            pairs.append((self.critic2, self.critic2_target))
+        for net, target in pairs:
             for p, tp in zip(net.parameters(), target.parameters()):
                 tp.mul_(1 - tau).add_(p, alpha=tau)
             for b, tb in zip(net.buffers(), target.buffers()):
                 tb.copy_(b)  # batch-norm running statistics follow the online network
+
+    # ------------------------------------------------------------------ acting copies
+    def acting_state(self) -> dict:
+        """What acting reads: the actor's weights and buffers and the observation normaliser, on the CPU."""
+        return {"actor": {k: v.detach().cpu() for k, v in self.actor.state_dict().items()},
+                "normalizer": self.normalizer.state()}
+
+    def load_acting_state(self, s: dict) -> None:
+        self.actor.load_state_dict(s["actor"])
+        self.normalizer.load_state(s["normalizer"])
+
+    def acting_copy(self, device: str = "cpu") -> "DDPGAgent":
+        """A new agent of the same shape on ``device`` that acts exactly as this one does now."""
+        with torch.random.fork_rng(devices=[]):  # building an agent seeds torch: leave this process's RNG as it was
+            copy_ = DDPGAgent(**self.init_args, device=device)
+        copy_.load_acting_state(self.acting_state())
+        return copy_
 
     # ------------------------------------------------------------------ checkpoints
     def identity(self) -> dict:
         """What a checkpoint must match to load into this agent."""
         return {"architecture": self.cfg.architecture, "dims": self.dims, "hidden": self.cfg.hidden,
                 "n_layers": self.cfg.n_layers, "features": self.spec.features, "critic": self.cfg.critic,
-                "image_merge": self.cfg.image_merge, "camera_in_features": self.cfg.camera_in_features}
+                "image_merge": self.cfg.image_merge, "camera_in_features": self.cfg.camera_in_features,
+                "twin_critics": self.ddpg.twin_critics, "aux_head": self.aux_head is not None}
 
     def state_dict(self, optimizers: bool = True) -> dict:
         s = {"identity": self.identity(), "agent_config": to_dict(self.cfg), "ddpg_config": to_dict(self.ddpg),
@@ -241,6 +354,10 @@ class DDPGAgent:
              "normalizer": self.normalizer.state(), "updates": self.updates}
         if self.critic_normalizer is not None:
             s["critic_normalizer"] = self.critic_normalizer.state()
+        if self.critic2 is not None:
+            s["critic2"], s["critic2_target"] = self.critic2.state_dict(), self.critic2_target.state_dict()
+        if self.aux_head is not None:
+            s["aux_head"] = self.aux_head.state_dict()
         if optimizers:
             s["actor_opt"], s["critic_opt"] = self.actor_opt.state_dict(), self.critic_opt.state_dict()
         return s
@@ -262,7 +379,13 @@ class DDPGAgent:
         self.normalizer.load_state(s["normalizer"])
         if self.critic_normalizer is not None:
             self.critic_normalizer.load_state(s["critic_normalizer"])
+        if self.critic2 is not None:
+            self.critic2.load_state_dict(s["critic2"])
+            self.critic2_target.load_state_dict(s["critic2_target"])
+        if self.aux_head is not None:
+            self.aux_head.load_state_dict(s["aux_head"])
         if optimizers and "actor_opt" in s:
             self.actor_opt.load_state_dict(s["actor_opt"])
             self.critic_opt.load_state_dict(s["critic_opt"])
             self.updates = int(s.get("updates", 0))
+

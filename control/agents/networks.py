@@ -120,9 +120,11 @@ class Actor(nn.Module):
     def output_layers(self) -> list[nn.Linear]:
         return [m for name in ("head", "gripper_head", "camera_head") if isinstance(m := getattr(self, name, None), nn.Linear)]
 
-    def forward(self, vec: torch.Tensor, image: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Pre-tanh outputs: (gripper or whole action, camera or None)."""
-        emb = self.encoder(image) if self.encoder is not None else None
+    def forward(self, vec: torch.Tensor, image: torch.Tensor | None,
+                embedding: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Pre-tanh outputs: (gripper or whole action, camera or None). ``embedding``: the image's, when the
+        caller already ran the encoder (the auxiliary loss reads it too)."""
+        emb = embedding if embedding is not None else (self.encoder(image) if self.encoder is not None else None)
         x = self.first(vec)
         early = self.merge == "after_first"
         if emb is not None and early and self.spec.actor in ("full", "gripper"):
@@ -165,3 +167,19 @@ class Critic(nn.Module):
         if self.encoder is not None:
             s = s + (embedding if embedding is not None else self.encoder(image))
         return self.body(torch.cat([s, self.action(action)], dim=-1)).squeeze(-1)
+
+
+def random_shift(image_uint8: torch.Tensor, pad: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Each image of a (B, H, W, C) uint8 batch shifted by a random integer offset in [-pad, pad] per axis,
+    its border pixels repeated (DrQ's augmentation, Kostrikov et al. 2020)."""
+    if pad <= 0:
+        return image_uint8
+    B, H, W, _ = image_uint8.shape
+    x = nn.functional.pad(image_uint8.permute(0, 3, 1, 2).float(), (pad, pad, pad, pad), mode="replicate")
+    dev = image_uint8.device
+    dy = torch.randint(0, 2 * pad + 1, (B,), device=dev, generator=generator)
+    dx = torch.randint(0, 2 * pad + 1, (B,), device=dev, generator=generator)
+    rows = (torch.arange(H, device=dev)[None] + dy[:, None])[:, :, None]  # (B, H, 1)
+    cols = (torch.arange(W, device=dev)[None] + dx[:, None])[:, None, :]  # (B, 1, W)
+    b = torch.arange(B, device=dev)[:, None, None]
+    return x.permute(0, 2, 3, 1)[b, rows, cols].to(torch.uint8)  # (B, H, W, C)

@@ -30,6 +30,10 @@ class Batch(NamedTuple):
     privileged: np.ndarray | None = None
     next_privileged: np.ndarray | None = None
     """Simulator truth at t and t + 1 for a privileged critic (None when not stored)."""
+    discount: np.ndarray | None = None
+    """n-step returns: the factor of the bootstrapped value, gamma^m for the m steps summed in ``reward``
+    (0 where the goal was reached within them); ``next_*`` are then the state m steps on. None: one step
+    (the TD target is reward + gamma (1 - terminal) Q')."""
 
 
 def her_goal_index(t: np.ndarray, n: np.ndarray, strategy: str, rng: np.random.Generator) -> np.ndarray:
@@ -123,7 +127,13 @@ class EpisodeReplay:
         self.n_episodes = min(self.n_episodes + 1, self.capacity)
         self.total_episodes += 1
 
-    def sample(self, batch_size: int, rng: np.random.Generator, compute_reward: Callable, compute_terminated: Callable) -> Batch:
+    def sample(self, batch_size: int, rng: np.random.Generator, compute_reward: Callable, compute_terminated: Callable,
+               n_step: int = 1, gamma: float = 0.98) -> Batch:
+        """``batch_size`` transitions, goals relabelled. ``n_step`` > 1: each transition's reward is the
+        discounted sum of the rewards of up to n_step steps under its (relabelled) goal, stopping where the
+        goal is reached or the episode ends, with ``Batch.discount`` and the state to bootstrap from."""
+        if n_step > 1:
+            return self._sample_n_step(batch_size, rng, compute_reward, compute_terminated, n_step, gamma)
         if self.n_episodes == 0:
             raise RuntimeError("replay is empty: collect episodes before sampling")
         lengths = self.length[: self.n_episodes]
@@ -147,6 +157,46 @@ class EpisodeReplay:
             goal=goal, action=self.action[e, t], reward=reward, terminal=terminal,
             privileged=None if self.privileged is None else self.privileged[e, t],
             next_privileged=None if self.privileged is None else self.privileged[e, t + 1],
+        )
+
+    def _sample_n_step(self, batch_size, rng, compute_reward, compute_terminated, n_step: int, gamma: float) -> Batch:
+        if self.n_episodes == 0:
+            raise RuntimeError("replay is empty: collect episodes before sampling")
+        lengths = self.length[: self.n_episodes]
+        e = rng.choice(self.n_episodes, size=batch_size, p=lengths / lengths.sum())
+        n = lengths[e]
+        t = (rng.uniform(size=batch_size) * n).astype(np.int64)
+        goal = self.goal[e, t].copy()
+        relabel = rng.uniform(size=batch_size) < self.cfg.relabel_fraction
+        if relabel.any():
+            future = her_goal_index(t, n, self.cfg.strategy, rng)
+            goal[relabel] = self.ag[e[relabel], future[relabel]]
+        k = np.arange(n_step)
+        step = t[:, None] + k[None]                       # (B, n): the steps t .. t + n - 1
+        inside = step < n[:, None]                        # steps that exist in the episode
+        s = np.minimum(step, (n - 1)[:, None])            # a valid index everywhere (masked below)
+        ee = np.broadcast_to(e[:, None], s.shape)
+        gg = np.broadcast_to(goal[:, None], (*s.shape, goal.shape[-1])).reshape(-1, goal.shape[-1])
+        next_ag = self.ag[ee, s + 1].reshape(-1, goal.shape[-1])
+        info = {name: v[ee, s].reshape(-1) for name, v in self.info.items()}
+        r = np.asarray(compute_reward(next_ag, gg, info), np.float32).reshape(s.shape)
+        done = np.asarray(compute_terminated(next_ag, gg, info), bool).reshape(s.shape) & inside
+        # a step counts while it exists and no earlier step reached the goal
+        before_done = np.concatenate([np.zeros((batch_size, 1), bool), np.cumsum(done, axis=1)[:, :-1] > 0], axis=1)
+        alive = inside & ~before_done
+        m = alive.sum(axis=1)                             # steps summed, >= 1
+        reward = (r * alive * gamma ** k[None]).sum(axis=1).astype(np.float32)
+        terminal = (done & alive).any(axis=1)
+        discount = np.where(terminal, 0.0, gamma ** m).astype(np.float32)
+        end = t + m
+        return Batch(
+            obs=self.obs[e, t], next_obs=self.obs[e, end],
+            image=None if self.image is None else self.image[e, t],
+            next_image=None if self.image is None else self.image[e, end],
+            goal=goal, action=self.action[e, t], reward=reward, terminal=terminal.astype(np.float32),
+            privileged=None if self.privileged is None else self.privileged[e, t],
+            next_privileged=None if self.privileged is None else self.privileged[e, end],
+            discount=discount,
         )
 
     # ------------------------------------------------------------------ persistence

@@ -1,6 +1,6 @@
-"""The training loop: epochs of cycles (collect episodes with batched action selection over
-vectorised envs -> store them in HER replay -> gradient steps), a deterministic evaluation each
-epoch, CSV + TensorBoard logs against env steps and wall-clock, and an atomic checkpoint each
+"""The training loop: epochs of cycles (collect episodes on workers that run whole episodes with a
+copy of the actor, control.agents.collect -> store them in HER replay -> gradient steps), a
+deterministic evaluation each epoch, CSV + TensorBoard logs against env steps and wall-clock, and an atomic checkpoint each
 epoch from which a killed run resumes.
 
 A run folder holds checkpoint.pt (the latest epoch), checkpoint.prev.pt (the one before, the fallback
@@ -30,6 +30,7 @@ import torch
 from control.agents.config import AgentConfigError
 from control.agents.ddpg import DDPGAgent
 from control.agents import replay_store
+from control.agents.collect import Collector, EpisodeResult, EpisodeTask, exploration_seed
 from control.agents.replay import Episode, EpisodeReplay, her_goal_index
 from data.io import link_or_copy, save_torch, write_text
 
@@ -48,11 +49,13 @@ class LoopConfig:
     epochs: int = 50
     cycles_per_epoch: int = 20
     episodes_per_cycle: int = 40
-    """Collected in rounds of n_envs episodes run in lockstep (original: 800 env steps = 40 x 20)."""
+    """Collected with the weights of the cycle's start (original: 800 env steps = 40 x 20)."""
     updates_per_cycle: int = 40
     n_envs: int = 2
+    """Collection workers, each with its own env running whole episodes (control.agents.collect)."""
     vectorization: str = "async"
-    """'async' (one process per env: both cores collect) or 'sync'."""
+    """'async' (one process per worker: both cores collect) or 'sync' (in this process, one after another;
+    the same episodes)."""
     eval_episodes: int = 20
     eval_seed: int = 10_000
     """Evaluation episodes use seeds eval_seed + i every epoch: the same scenes, comparable numbers."""
@@ -86,73 +89,6 @@ class EpisodeStats:
             "visible_fraction": float(np.mean(self.visible)) if self.visible else float("nan"),
             "detection_rate": float(np.mean(self.detected)) if self.detected else float("nan"),
         }
-
-
-def make_vector_env(make_env: Callable[[], gym.Env], n: int, mode: str) -> gym.vector.VectorEnv:
-    from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
-
-    cls = AsyncVectorEnv if (mode == "async" and n > 1) else SyncVectorEnv
-    kwargs = {"autoreset_mode": AutoresetMode.SAME_STEP}
-    if cls is AsyncVectorEnv:
-        kwargs["context"] = "spawn"  # no GL / MuJoCo state inherited from the parent
-    return cls([make_env] * n, **kwargs)
-
-
-def _pick(tree, i: int):
-    """Env ``i``'s entries of a vector env's dict of arrays (nested dicts such as final_info skipped)."""
-    return {k: v[i] for k, v in tree.items() if isinstance(v, np.ndarray)}
-
-
-def run_episodes(envs: gym.vector.VectorEnv, agent: DDPGAgent | None, explore: bool, seeds: list[int] | None,
-                 info_keys: tuple[str, ...], rng: np.random.Generator) -> tuple[list[Episode], EpisodeStats]:
-    """One round: every env runs one episode in lockstep (envs that finish early wait).
-    ``agent=None`` acts uniformly at random."""
-    n = envs.num_envs
-    obs, _ = envs.reset(seed=seeds)
-    has_image, has_priv = "image" in obs, "privileged" in obs
-    rec = [{"obs": [obs["observation"][i]], "ag": [obs["achieved_goal"][i]], "goal": [], "action": [],
-            "img": [obs["image"][i]] if has_image else None, "info": {k: [] for k in info_keys},
-            "priv": [obs["privileged"][i]] if has_priv else None,
-            "ret": 0.0, "success": False, "vis": [], "det": []} for i in range(n)]
-    done = np.zeros(n, bool)
-    action_dim = envs.single_action_space.shape[0]
-    while not done.all():
-        if agent is None:
-            actions = rng.uniform(-1, 1, (n, action_dim))
-        else:
-            actions = agent.act(obs["observation"], obs["desired_goal"], obs.get("image"), explore)
-        goals = obs["desired_goal"]
-        obs, reward, term, trunc, info = envs.step(actions)
-        for i in np.flatnonzero(~done):
-            finished = bool(term[i] or trunc[i])
-            o = info["final_obs"][i] if finished else _pick(obs, i)
-            inf = _pick(info["final_info"], i) if finished else _pick(info, i)
-            r = rec[i]
-            r["obs"].append(o["observation"])
-            r["ag"].append(o["achieved_goal"])
-            r["goal"].append(goals[i])
-            r["action"].append(actions[i])
-            if has_image:
-                r["img"].append(o["image"])
-            if has_priv:
-                r["priv"].append(o["privileged"])
-            for k in info_keys:
-                r["info"][k].append(float(inf[k]))
-            r["ret"] += float(reward[i])
-            r["success"] |= bool(inf.get("is_success", False))
-            if "visible_fraction" in inf:
-                r["vis"].append(float(inf["visible_fraction"]))
-            if "detected" in inf:
-                r["det"].append(float(inf["detected"]))
-            done[i] |= finished
-    episodes = [Episode(obs=np.array(r["obs"], np.float32), achieved_goal=np.array(r["ag"], np.float32),
-                        desired_goal=np.array(r["goal"], np.float32), action=np.array(r["action"], np.float32),
-                        info={k: np.array(v, np.float32) for k, v in r["info"].items()},
-                        image=np.array(r["img"], np.uint8) if has_image else None,
-                        privileged=np.array(r["priv"], np.float32) if has_priv else None) for r in rec]
-    stats = EpisodeStats([r["success"] for r in rec], [r["ret"] for r in rec], [len(r["action"]) for r in rec],
-                         [v for r in rec for v in r["vis"]], [d for r in rec for d in r["det"]])
-    return episodes, stats
 
 
 class Trainer:
@@ -311,58 +247,59 @@ class Trainer:
                 goals[relabel] = ep.achieved_goal[future[relabel]]
             self.agent.update_normalizers(ep.obs[:n], goals, None if ep.privileged is None else ep.privileged[:n])
 
-    def evaluate(self, envs) -> dict:
-        stats = EpisodeStats([], [], [], [], [])
-        n = envs.num_envs
-        for start in range(0, self.loop.eval_episodes, n):
-            seeds = [self.loop.eval_seed + start + i for i in range(n)]
-            _, s = run_episodes(envs, self.agent, explore=False, seeds=seeds, info_keys=(), rng=self.rng)
-            k = min(n, self.loop.eval_episodes - start)
-            stats.success += s.success[:k]; stats.returns += s.returns[:k]; stats.lengths += s.lengths[:k]
-            stats.visible += s.visible; stats.detected += s.detected
-        return stats.summary()
+    def evaluate(self, collector: Collector) -> dict:
+        """``loop.eval_episodes`` deterministic episodes on the scenes eval_seed + i (the same every epoch).
+        Every episode, training or evaluation, starts from its own seeds, so evaluating changes no
+        training episode (tested)."""
+        tasks = [EpisodeTask(self.loop.eval_seed + i, self.loop.eval_seed + i, explore=False)
+                 for i in range(self.loop.eval_episodes)]
+        return _stats(collector.run(tasks)).summary()
+
+    def _collect_tasks(self, n: int) -> list[EpisodeTask]:
+        first = self.replay.total_episodes
+        return [EpisodeTask(training_episode_seed(self.seed, j), exploration_seed(self.seed, j), explore=True,
+                            random_actions=j < self.loop.warmup_episodes) for j in range(first, first + n)]
 
     def train(self, progress: Callable | None = None) -> list[dict]:
         torch.set_num_threads(self.loop.torch_threads)
         torch.set_flush_denormal(True)  # denormals slow CPU kernels as weights train
         loop, history = self.loop, []
-        envs = make_vector_env(self.make_env, loop.n_envs, loop.vectorization)
+        collector = Collector(self.make_env, self.agent, loop.n_envs, loop.vectorization, self.replay.cfg.info_keys)
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(str(self.run_dir / "tb"))
         try:
-            rounds = -(-loop.episodes_per_cycle // loop.n_envs)
             while self.epoch < loop.epochs:
                 t0 = time.perf_counter()
                 collect_s = update_s = 0.0
-                train_stats = EpisodeStats([], [], [], [], [])
+                steps_before, updates_before = self.env_steps, self.agent.updates
+                train_results: list[EpisodeResult] = []
                 for cycle in range(loop.cycles_per_epoch):
                     tc = time.perf_counter()
-                    for _ in range(rounds):
-                        warm = self.replay.total_episodes < loop.warmup_episodes
-                        seeds = [training_episode_seed(self.seed, self.replay.total_episodes + i) for i in range(loop.n_envs)]
-                        eps, s = run_episodes(envs, None if warm else self.agent, explore=True, seeds=seeds,
-                                              info_keys=self.replay.cfg.info_keys, rng=self.rng)
-                        for ep in eps:
-                            self.replay.add(ep)
-                            self.env_steps += ep.length
-                        self._update_normalizer(eps)
-                        train_stats.success += s.success
-                        train_stats.returns += s.returns
+                    results = collector.run(self._collect_tasks(loop.episodes_per_cycle))
+                    for r in results:
+                        self.replay.add(r.episode)
+                        self.env_steps += r.length
+                    self._update_normalizer([r.episode for r in results])
+                    train_results += results
                     collect_s += time.perf_counter() - tc
                     tu = time.perf_counter()
                     losses = []
                     if self.replay.n_transitions >= self.agent.ddpg.batch_size:
                         for _ in range(loop.updates_per_cycle):
-                            batch = self.replay.sample(self.agent.ddpg.batch_size, self.rng, self.compute_reward,
-                                                       self.compute_terminated)
+                            d = self.agent.ddpg
+                            batch = self.replay.sample(d.batch_size, self.rng, self.compute_reward,
+                                                       self.compute_terminated, n_step=d.n_step, gamma=d.gamma)
                             losses.append(self.agent.update(batch))
                     update_s += time.perf_counter() - tu
                     if progress:
                         progress(cycle + 1, loop.cycles_per_epoch, self.epoch)
                 te = time.perf_counter()
-                evaluation = self.evaluate(envs)  # seeded scenes: the training envs' next scenes do not depend on it
+                evaluation = self.evaluate(collector)
                 eval_s = time.perf_counter() - te
+                train_stats = _stats(train_results)
+                steps_per_s = (self.env_steps - steps_before) / max(collect_s, 1e-9)
+                updates_per_s = (self.agent.updates - updates_before) / max(update_s, 1e-9)
                 self.epoch += 1
                 self.wall_s += time.perf_counter() - t0
                 self.eval_wall_s += eval_s
@@ -370,7 +307,8 @@ class Trainer:
                        **{f"eval_{k}": round(v, 4) for k, v in evaluation.items()},
                        "train_success_rate": round(float(np.mean(train_stats.success)), 4),
                        "updates": self.agent.updates, "collect_s": round(collect_s, 1), "update_s": round(update_s, 1),
-                       "eval_s": round(eval_s, 1), "train_wall_s": round(self.wall_s - self.eval_wall_s, 1)}
+                       "eval_s": round(eval_s, 1), "train_wall_s": round(self.wall_s - self.eval_wall_s, 1),
+                       "collect_steps_per_s": round(steps_per_s, 1), "updates_per_s": round(updates_per_s, 2)}
                 for k in ("critic_loss", "actor_loss", "q_mean"):  # same columns every epoch
                     row[k] = round(float(np.mean([l[k] for l in losses])), 5) if losses else float("nan")
                 self.history.append(row)
@@ -381,9 +319,10 @@ class Trainer:
                 self._log_row(row, writer)
                 self.on_event("row_logged", self.epoch)
                 self.log(f"epoch {self.epoch}/{loop.epochs}: success {evaluation['success_rate']:.2f} "
-                         f"(train {row['train_success_rate']:.2f}), env steps {self.env_steps}, {self.wall_s / 60:.1f} min")
+                         f"(train {row['train_success_rate']:.2f}), env steps {self.env_steps}, {self.wall_s / 60:.1f} min; "
+                         f"collecting {steps_per_s:.0f} env steps/s, {updates_per_s:.1f} updates/s")
         finally:
-            envs.close()
+            collector.close()
             writer.close()
         return history
 
@@ -404,6 +343,11 @@ class Trainer:
             if k.startswith("eval_") or k.endswith("_loss") or k == "q_mean":
                 writer.add_scalar(f"{k}/env_steps", v, row["env_steps"])
                 writer.add_scalar(f"{k}/wall_s", v, int(row["wall_s"]))
+
+
+def _stats(results: list[EpisodeResult]) -> EpisodeStats:
+    return EpisodeStats([r.success for r in results], [r.ret for r in results], [r.length for r in results],
+                        [v for r in results for v in r.visible], [d for r in results for d in r.detected])
 
 
 def load_checkpoint(path: Path) -> dict:

@@ -141,3 +141,17 @@ def test_paper_and_eval_with_an_unknown_variant_are_one_line(capsys):
     assert "cam-magic" in _one_error_line(capsys)
     assert eval_real_detector.main(["--preset", "smoke", "--variants", "cam-magic"]) == 2
     assert "cam-magic" in _one_error_line(capsys)
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="this machine has CUDA")
+@pytest.mark.parametrize("stage", ["rl", "detector", "eval_real_detector"])
+def test_device_cuda_without_a_gpu(tmp_path, capsys, tiny_dataset, stage):
+    import importlib
+
+    main = importlib.import_module(f"pipelines.{stage}").main
+    argv = {"rl": ["--preset", "smoke", "--variant", "state"],
+            "detector": ["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(tmp_path / "d")],
+            "eval_real_detector": ["--preset", "smoke", "--score-threshold", "0.5"]}[stage]
+    rc = main(argv + ["--device", "cuda"])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "--device cuda" in line and "--device cpu" in line

@@ -212,3 +212,58 @@ def test_reusing_the_critic_embedding_in_the_actor_loss_gives_the_same_update_as
     for net in ("actor", "critic"):
         for p, q in zip(getattr(reused, net).parameters(), getattr(twice, net).parameters()):
             torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+
+
+class _ConstantQ(torch.nn.Module):
+    def __init__(self, value):
+        super().__init__()
+        self.value = value
+
+    def forward(self, vec, image, action, embedding=None):
+        return torch.full((len(vec),), self.value)
+
+
+def test_twin_critics_bootstrap_from_the_smaller_target_value():
+    agent = _agent(twin_critics=True, target_clip=(-50.0, 0.0), gamma=0.5)
+    agent.critic_target, agent.critic2_target = _ConstantQ(-2.0), _ConstantQ(-6.0)
+    b = _batch(8)._replace(terminal=np.array([0, 0, 0, 0, 1, 1, 1, 1], np.float32))
+    y = agent.td_targets(b)
+    torch.testing.assert_close(y, torch.tensor([-4.0] * 4 + [-1.0] * 4))  # -1 + 0.5 * min(-2, -6); terminal: -1
+    agent.critic_target, agent.critic2_target = _ConstantQ(-9.0), _ConstantQ(-3.0)
+    torch.testing.assert_close(agent.td_targets(b)[:4], torch.full((4,), -5.5))
+
+
+def test_policy_delay_steps_the_actor_and_the_targets_every_second_update_and_the_critics_every_update():
+    agent = _agent(twin_critics=True, policy_delay=2)
+    snap = lambda net: [p.detach().clone() for p in net.parameters()]  # noqa: E731
+    actor, critic, critic2, target = snap(agent.actor), snap(agent.critic), snap(agent.critic2), snap(agent.actor_target)
+    agent.update(_batch())
+    assert all(torch.equal(a, b) for a, b in zip(actor, agent.actor.parameters()))
+    assert all(torch.equal(a, b) for a, b in zip(target, agent.actor_target.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(critic, agent.critic.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(critic2, agent.critic2.parameters()))
+    agent.update(_batch(seed=1))
+    assert not all(torch.equal(a, b) for a, b in zip(actor, agent.actor.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(target, agent.actor_target.parameters()))
+
+
+def test_target_smoothing_is_clipped_and_leaves_a_still_camera_still():
+    active = _agent(target_noise=5.0, target_noise_clip=0.1)
+    a = torch.zeros(1000, 4)
+    smoothed = active._smooth(a)
+    assert 0.09 < smoothed.abs().max() <= 0.1 and smoothed[:, 2:].abs().max() > 0  # the active camera is smoothed
+    static = _agent("cam-static", target_noise=5.0, target_noise_clip=0.1)
+    s = static._smooth(a)
+    assert s[:, :2].abs().max() > 0 and torch.all(s[:, 2:] == 0)
+    assert torch.equal(_agent()._smooth(a), a)  # the paper: no smoothing
+
+
+def test_a_twin_critic_checkpoint_round_trips_and_a_single_critic_one_is_refused():
+    twin = _agent(twin_critics=True)
+    twin.update(_batch())
+    again = _agent(twin_critics=True)
+    again.load_state_dict(twin.state_dict())
+    b = _batch(seed=3)
+    torch.testing.assert_close(again.td_targets(b), twin.td_targets(b))
+    with pytest.raises(AgentConfigError, match="twin_critics"):
+        _agent().load_state_dict(twin.state_dict())

@@ -168,3 +168,51 @@ def test_camera_noise_is_its_own_setting():
     agent.ddpg = replace(agent.ddpg, noise_std=0.2, camera_noise_std=0.01, random_eps=0.0)
     a = agent.act(obs, goal, img, explore=True)
     assert 0.15 < a[:, :2].std() < 0.25 and a[:, 2:].std() < 0.02
+
+
+def test_random_shift_moves_each_image_by_at_most_pad_pixels_with_repeated_borders():
+    from control.agents.networks import random_shift
+
+    g = torch.Generator().manual_seed(0)
+    img = torch.randint(0, 255, (64, 16, 16, 3), dtype=torch.uint8, generator=g)
+    out = random_shift(img, 2, generator=torch.Generator().manual_seed(1))
+    assert out.shape == img.shape and out.dtype == torch.uint8
+    padded = torch.nn.functional.pad(img.permute(0, 3, 1, 2).float(), (2, 2, 2, 2), mode="replicate").permute(0, 2, 3, 1)
+    offsets = set()
+    for b in range(len(img)):
+        hits = [(dy, dx) for dy in range(5) for dx in range(5)
+                if torch.equal(padded[b, dy:dy + 16, dx:dx + 16].to(torch.uint8), out[b])]
+        assert hits, "every output is a window of the padded image"
+        offsets.add(hits[0])
+    assert len(offsets) > 10  # offsets differ between the images of a batch
+    assert torch.equal(random_shift(img, 0), img)
+
+
+def test_the_auxiliary_head_learns_cube_and_visibility_from_the_image_and_needs_a_privileged_critic():
+    from control.agents import AgentConfigError, Batch
+    from control.agents.config import PrivilegedLayout
+
+    lay = PrivilegedLayout(gripper=(0, 2), cube=(2, 4), estimate=(4, 6), camera=(6, 8), distractors=(8, 8), rest=(8, 9))
+    torch.manual_seed(0)
+    cfg = AgentConfig(architecture="cam-static", critic="privileged", hidden=16, aux_weight=10.0)
+    agent = DDPGAgent(cfg, DDPGConfig(batch_size=32), 7, 2, 4, ObservationLayout(), (64, 64, 3), seed=0,
+                      privileged_layout=lay, privileged_dim=9)
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (32, 64, 64, 3), dtype=np.uint8)
+    priv = np.zeros((32, 9), np.float32)
+    priv[:, 2] = img[:, :32, :, 0].mean(axis=(1, 2)) / 255.0  # a target the image determines
+    priv[:, 8] = img[:, 32:, :, 1].mean(axis=(1, 2)) / 255.0
+    b = Batch(obs=np.zeros((32, 7), np.float32), next_obs=np.zeros((32, 7), np.float32), image=img, next_image=img,
+              goal=np.zeros((32, 2), np.float32), action=np.zeros((32, 4), np.float32), reward=-np.ones(32, np.float32),
+              terminal=np.zeros(32, np.float32), privileged=priv, next_privileged=priv)
+    emb = lambda: agent.actor.encoder(torch.as_tensor(img))  # noqa: E731
+    agent.actor.train()
+    with torch.no_grad():
+        before = float(agent._aux_loss(emb(), priv))
+    for _ in range(60):
+        agent.update(b)
+    with torch.no_grad():
+        after = float(agent._aux_loss(emb(), priv))
+    assert after < 0.5 * before, (before, after)
+    with pytest.raises(AgentConfigError, match="privileged"):
+        AgentConfig(architecture="cam-static", aux_weight=1.0)

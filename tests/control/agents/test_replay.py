@@ -177,3 +177,42 @@ def test_replayed_rewards_equal_the_env_step_rewards_without_relabelling():
         t = int(np.flatnonzero((r.action[e] == b.action[i]).all(axis=1))[0])
         assert b.reward[i] == pytest.approx(rewards[(e, t)])
     assert len(set(np.round(b.reward, 3).tolist())) >= 2  # detections differ between steps: -1 and -0.75
+
+
+def test_one_step_through_the_n_step_path_is_the_ordinary_sample():
+    r = _replay()
+    for i in range(4):
+        r.add(_episode(i, n=3 + i % 3))
+    a = r.sample(300, np.random.default_rng(5), reward, terminated)
+    b = r._sample_n_step(300, np.random.default_rng(5), reward, terminated, n_step=1, gamma=0.9)
+    for name in ("obs", "next_obs", "goal", "action", "reward", "terminal", "image", "next_image"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_allclose(b.discount, 0.9 * (1 - a.terminal), rtol=1e-6)
+
+
+def test_n_step_returns_stop_at_the_goal_and_at_the_episodes_end():
+    g = 0.9
+    r = EpisodeReplay(HERConfig(strategy="none", capacity_transitions=100), T, obs_dim=3, goal_dim=2, action_dim=4,
+                      image_shape=None, batch_size=8)
+    ep = _episode(0)  # achieved goals 0, 1, ..., 5 (both coordinates)
+    ep.desired_goal[:] = 3.0  # reached by the step from t = 2 (achieved goal 3 at index 3)
+    r.add(ep)
+    no_info = lambda ag, goal, info: -(np.linalg.norm(ag - goal, axis=-1) > 0.5).astype(np.float32)  # noqa: E731
+    b = r.sample(400, np.random.default_rng(0), no_info, terminated, n_step=3, gamma=g)
+    t = b.obs[:, 0].astype(int)
+    for ti in range(T):
+        rows = t == ti
+        assert rows.any()
+        if ti == 0:    # steps 0, 1, 2: -1, -1, then 0 at the goal: terminal, no bootstrap
+            expect_r, expect_d, expect_next = -1 - g, 0.0, 3
+        elif ti == 1:  # steps 1, 2: -1, 0 at the goal
+            expect_r, expect_d, expect_next = -1.0, 0.0, 3
+        elif ti == 2:  # the step that reaches the goal
+            expect_r, expect_d, expect_next = 0.0, 0.0, 3
+        elif ti == 3:  # steps 3, 4 move away (-1, -1), then the episode ends (time-out): bootstrap from obs[5]
+            expect_r, expect_d, expect_next = -1 - g, g ** 2, 5
+        else:          # step 4 alone, then the end
+            expect_r, expect_d, expect_next = -1.0, g, 5
+        np.testing.assert_allclose(b.reward[rows], expect_r, rtol=1e-6)
+        np.testing.assert_allclose(b.discount[rows], expect_d, rtol=1e-6)
+        np.testing.assert_array_equal(b.next_obs[rows, 0], expect_next)
