@@ -1,7 +1,9 @@
 """Env steps/s while collecting with the policy in the loop: the first wave's lockstep loop (a gymnasium
 AsyncVectorEnv, every step one round trip to every env process and one batched actor forward here, envs
 that finish early waiting for the slowest) against `control.agents.collect.Collector` (workers that run
-whole episodes with a CPU copy of the actor), side by side in one run, on the same episodes.
+whole episodes with a CPU copy of the actor), side by side in one run, on the same episodes; the
+workers once with Mesa's llvmpipe at its default of one render thread per core and once at the
+Collector's one per worker.
 
     python benchmarks/collection.py [--episodes 60] [--workers 2]
 
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import os
 import time
 
 import gymnasium as gym
@@ -61,11 +64,20 @@ def bench(env_id: str, variant: str, episodes: int, workers: int) -> dict:
     envs.close()
 
     tasks = [EpisodeTask(s, s, explore=True) for s in seeds]
-    with Collector(make_env, agent, workers, "async") as c:
-        c.run(tasks[:workers])
-        t = time.perf_counter()
-        results = c.run(tasks)
-        out["episode workers (Collector)"] = (sum(r.length for r in results), time.perf_counter() - t)
+    for name, render_threads in (("episode workers, llvmpipe 2 threads", "2"),
+                                 ("episode workers (Collector)", None)):
+        before = os.environ.get("LP_NUM_THREADS")
+        if render_threads:
+            os.environ["LP_NUM_THREADS"] = render_threads  # inherited by the workers, kept by them
+        try:
+            with Collector(make_env, agent, workers, "async") as c:
+                c.run(tasks[:workers])
+                t = time.perf_counter()
+                results = c.run(tasks)
+                out[name] = (sum(r.length for r in results), time.perf_counter() - t)
+        finally:
+            if render_threads:
+                os.environ.pop("LP_NUM_THREADS") if before is None else os.environ.__setitem__("LP_NUM_THREADS", before)
     return out
 
 

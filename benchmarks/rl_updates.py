@@ -58,13 +58,49 @@ def time_updates(agent: DDPGAgent, b: Batch, n: int) -> float:
     return n / (time.perf_counter() - t)
 
 
+def profile_cpu_preset_update(updates: int) -> None:
+    """Where an update of the cpu preset's learner (cam-active-abstr, privileged critic) spends its time."""
+    from dataclasses import replace
+
+    from torch.profiler import ProfilerActivity, profile
+
+    from control.experiments import PRESET_CONFIGS
+
+    torch.set_flush_denormal(True)
+    p = PRESET_CONFIGS["cpu"]
+    agent = DDPGAgent(replace(p.agent, architecture="cam-active-abstr"), p.ddpg, 7, 2, 4, ObservationLayout(),
+                      (64, 64, 3), seed=0, privileged_layout=PRIV_LAYOUT, privileged_dim=20)
+    b = batch(p.ddpg.batch_size, np.random.default_rng(0))
+    rate = time_updates(agent, b, updates)
+    print(f"cpu preset update (batch {p.ddpg.batch_size}): {1e3 / rate:.1f} ms")
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(10):
+            agent.update(b)
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=12))
+    img = agent._image(b.image)
+    agent.actor.train()
+    for label, grad in (("actor encoder forward, no gradients", False), ("actor encoder forward + backward", True)):
+        t = time.perf_counter()
+        for _ in range(10):
+            with torch.set_grad_enabled(grad):
+                e = agent.actor.encoder(img)
+                if grad:
+                    e.sum().backward()
+        print(f"{label}: {1e3 * (time.perf_counter() - t) / 10:.1f} ms")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--updates", type=int, default=30)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--skip-training", action="store_true")
+    p.add_argument("--profile", action="store_true",
+                   help="only profile an update at the cpu preset (torch.profiler, operators by CPU time) and exit")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    if args.profile:
+        profile_cpu_preset_update(args.updates)
+        return
     b = batch(128, np.random.default_rng(0))
     variants = {
         "baseline: eager, critic CNN run twice per update": TwoCriticPasses,

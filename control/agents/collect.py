@@ -16,6 +16,7 @@ torch thread each; ``'sync'``: the same episodes one after another in this proce
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import traceback
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait
@@ -105,8 +106,15 @@ class CollectorError(RuntimeError):
     """A worker failed (its traceback is in the message) or died."""
 
 
+#: Mesa's software renderer (llvmpipe) starts one thread per core in every process; with one worker per
+#: core they only contend, so each worker renders on one (a user's LP_NUM_THREADS is kept). Measured in
+#: benchmarks/collection.py.
+WORKER_RENDER_THREADS = "1"
+
+
 def _worker(conn, make_env: Callable, agent_args: dict | None, info_keys: tuple[str, ...], threads: int) -> None:
     try:
+        os.environ.setdefault("LP_NUM_THREADS", WORKER_RENDER_THREADS)  # before the env makes a GL context
         torch.set_num_threads(threads)
         torch.set_flush_denormal(True)
         from control.agents.ddpg import DDPGAgent

@@ -178,7 +178,9 @@ class DDPGAgent:
         exploration and a random camera draw from (default: the agent's own generator); the collection
         workers give each episode its own, so an episode does not depend on which worker ran it."""
         rng = self.rng if rng is None else rng
-        self.actor.train(self.cfg.batch_norm == "always_batch")
+        acting_mode = self.cfg.batch_norm == "always_batch"
+        if self.actor.training != acting_mode:  # Module.train walks every submodule: only when it changes
+            self.actor.train(acting_mode)
         grip, cam = self.actor(self._vec(obs, goal), self._image(image))
         a = self._assemble(grip, cam, self._random_camera(len(obs), rng)).cpu().numpy().astype(np.float64)
         if explore:

@@ -171,15 +171,13 @@ class Critic(nn.Module):
 
 def random_shift(image_uint8: torch.Tensor, pad: int, generator: torch.Generator | None = None) -> torch.Tensor:
     """Each image of a (B, H, W, C) uint8 batch shifted by a random integer offset in [-pad, pad] per axis,
-    its border pixels repeated (DrQ's augmentation, Kostrikov et al. 2020)."""
+    its border pixels repeated (DrQ's augmentation, Kostrikov et al. 2020): a window of the padded image
+    per image, on the uint8 pixels (advanced indexing over the whole batch was ~100x slower here)."""
     if pad <= 0:
         return image_uint8
     B, H, W, _ = image_uint8.shape
-    x = nn.functional.pad(image_uint8.permute(0, 3, 1, 2).float(), (pad, pad, pad, pad), mode="replicate")
-    dev = image_uint8.device
-    dy = torch.randint(0, 2 * pad + 1, (B,), device=dev, generator=generator)
-    dx = torch.randint(0, 2 * pad + 1, (B,), device=dev, generator=generator)
-    rows = (torch.arange(H, device=dev)[None] + dy[:, None])[:, :, None]  # (B, H, 1)
-    cols = (torch.arange(W, device=dev)[None] + dx[:, None])[:, None, :]  # (B, 1, W)
-    b = torch.arange(B, device=dev)[:, None, None]
-    return x.permute(0, 2, 3, 1)[b, rows, cols].to(torch.uint8)  # (B, H, W, C)
+    x = image_uint8
+    x = torch.cat([x[:, :1].expand(-1, pad, -1, -1), x, x[:, -1:].expand(-1, pad, -1, -1)], dim=1)
+    x = torch.cat([x[:, :, :1].expand(-1, -1, pad, -1), x, x[:, :, -1:].expand(-1, -1, pad, -1)], dim=2)
+    offsets = torch.randint(0, 2 * pad + 1, (B, 2), generator=generator).tolist()
+    return torch.stack([x[b, dy:dy + H, dx:dx + W] for b, (dy, dx) in enumerate(offsets)])

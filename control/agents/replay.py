@@ -134,18 +134,7 @@ class EpisodeReplay:
         goal is reached or the episode ends, with ``Batch.discount`` and the state to bootstrap from."""
         if n_step > 1:
             return self._sample_n_step(batch_size, rng, compute_reward, compute_terminated, n_step, gamma)
-        if self.n_episodes == 0:
-            raise RuntimeError("replay is empty: collect episodes before sampling")
-        lengths = self.length[: self.n_episodes]
-        # transitions uniformly: episodes weighted by length, then a step uniformly
-        e = rng.choice(self.n_episodes, size=batch_size, p=lengths / lengths.sum())
-        n = lengths[e]
-        t = (rng.uniform(size=batch_size) * n).astype(np.int64)
-        goal = self.goal[e, t].copy()
-        relabel = rng.uniform(size=batch_size) < self.cfg.relabel_fraction
-        if relabel.any():
-            future = her_goal_index(t, n, self.cfg.strategy, rng)
-            goal[relabel] = self.ag[e[relabel], future[relabel]]
+        e, n, t, goal = self._draw(batch_size, rng)
         next_ag = self.ag[e, t + 1]
         info = {k: v[e, t] for k, v in self.info.items()}
         reward = np.asarray(compute_reward(next_ag, goal, info), np.float32)
@@ -159,7 +148,9 @@ class EpisodeReplay:
             next_privileged=None if self.privileged is None else self.privileged[e, t + 1],
         )
 
-    def _sample_n_step(self, batch_size, rng, compute_reward, compute_terminated, n_step: int, gamma: float) -> Batch:
+    def _draw(self, batch_size: int, rng: np.random.Generator):
+        """Episodes, their lengths, steps and (relabelled) goals of a batch: transitions uniformly (episodes
+        weighted by length, then a step uniformly), a fraction of the goals relabelled."""
         if self.n_episodes == 0:
             raise RuntimeError("replay is empty: collect episodes before sampling")
         lengths = self.length[: self.n_episodes]
@@ -171,6 +162,10 @@ class EpisodeReplay:
         if relabel.any():
             future = her_goal_index(t, n, self.cfg.strategy, rng)
             goal[relabel] = self.ag[e[relabel], future[relabel]]
+        return e, n, t, goal
+
+    def _sample_n_step(self, batch_size, rng, compute_reward, compute_terminated, n_step: int, gamma: float) -> Batch:
+        e, n, t, goal = self._draw(batch_size, rng)
         k = np.arange(n_step)
         step = t[:, None] + k[None]                       # (B, n): the steps t .. t + n - 1
         inside = step < n[:, None]                        # steps that exist in the episode

@@ -25,6 +25,10 @@ from perception.camera import CameraPose, Intrinsics, pixel_centres, pixel_rays_
 _CUBE_PARKING_XY = (3.0, 3.0)
 
 
+#: The 8 corners of a box of half-sizes 1 (times geom_size: a box geom's corners in its frame).
+_BOX_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+
+
 @dataclass(frozen=True)
 class CubeView:
     """What the camera sees of the cube at the policy resolution (docs/spec.md "Perception").
@@ -195,22 +199,40 @@ class PushWorld:
         return project(np.asarray(points_world, dtype=float).reshape(-1, 3), pose, intr)
 
     # ------------------------------------------------------------------ what the camera sees
-    def cube_amodal_mask(self, pose: CameraPose | None = None) -> np.ndarray:
+    def cube_amodal_mask(self, pose: CameraPose | None = None, every_pixel: bool = False) -> np.ndarray:
         """Pixels whose centre ray meets the cube, ignoring everything else (exact, by ray-box
-        intersection in the cube's frame: the cube's silhouette inside the image)."""
+        intersection in the cube's frame: the cube's silhouette inside the image). Only the pixels inside
+        the box of the cube's projected corners (+1 px) are tested, since the silhouette lies inside it;
+        ``every_pixel`` tests them all (the reference the tests compare with), as does a corner behind
+        the camera."""
         pose = pose or self.camera_pose()
         n = self.cfg.image_size_px
         g = self.ids.cube_geom
         rot = self.data.geom_xmat[g].reshape(3, 3)
-        origin = (pose.position - self.data.geom_xpos[g]) @ rot
-        dirs = self._pixel_dirs_cam @ (pose.rotation.T @ rot)  # world dirs expressed in the cube frame
         h = self.model.geom_size[g]
+        mask = np.zeros(n * n, dtype=bool)
+        idx = None
+        if not every_pixel:
+            uv = project(self.data.geom_xpos[g] + (_BOX_CORNERS * h) @ rot.T, pose, self.intrinsics)
+            if np.all(np.isfinite(uv)):
+                c0, r0 = np.maximum(np.floor(uv.min(axis=0) - 0.5).astype(int) - 1, 0)
+                c1, r1 = np.minimum(np.ceil(uv.max(axis=0) - 0.5).astype(int) + 1, n - 1)
+                if c0 > c1 or r0 > r1:
+                    return mask.reshape(n, n)  # entirely outside the image
+                idx = (np.arange(r0, r1 + 1)[:, None] * n + np.arange(c0, c1 + 1)[None]).ravel()
+        dirs_cam = self._pixel_dirs_cam if idx is None else self._pixel_dirs_cam[idx]
+        origin = (pose.position - self.data.geom_xpos[g]) @ rot
+        dirs = dirs_cam @ (pose.rotation.T @ rot)  # world dirs expressed in the cube frame
         with np.errstate(divide="ignore", invalid="ignore"):
             t1 = (-h - origin) / dirs
             t2 = (h - origin) / dirs
         tmin = np.nanmax(np.minimum(t1, t2), axis=1)
         tmax = np.nanmin(np.maximum(t1, t2), axis=1)
-        return (tmax >= np.maximum(tmin, 0.0)).reshape(n, n)
+        hit = tmax >= np.maximum(tmin, 0.0)
+        if idx is None:
+            return hit.reshape(n, n)
+        mask[idx] = hit
+        return mask.reshape(n, n)
 
     def cube_view(self) -> CubeView:
         """Visible fraction and boxes of the cube from the camera, by casting the amodal pixels'

@@ -60,6 +60,21 @@ def test_raycast_visibility_matches_segmentation_render(world, rng):
     assert np.mean(diffs) < 0.01 and np.max(diffs) < 0.1
 
 
+def test_the_amodal_mask_tested_inside_the_projected_box_equals_the_one_tested_at_every_pixel(world, rng):
+    from perception.camera import CameraPose
+
+    seen = 0
+    for i in range(60):
+        world.reset(sample_scene(rng, world.cfg, with_distractors=True))
+        pose = world.camera_pose()
+        if i % 3 == 1:  # other camera positions, some with the cube at or past the image's border
+            pose = CameraPose(position=pose.position + rng.uniform(-0.15, 0.15, 3), rotation=pose.rotation)
+        fast, full = world.cube_amodal_mask(pose), world.cube_amodal_mask(pose, every_pixel=True)
+        np.testing.assert_array_equal(fast, full)
+        seen += int(full.any())
+    assert seen > 30
+
+
 def test_amodal_mask_matches_render_of_unoccluded_cube(world):
     cfg = world.cfg
     cube = np.array(cfg.region_center_xy_m)
