@@ -76,8 +76,10 @@ def bench(env_id: str, variant: str, episodes: int, workers: int) -> dict:
                 results = c.run(tasks)
                 out[name] = (sum(r.length for r in results), time.perf_counter() - t)
         finally:
-            if render_threads:
-                os.environ.pop("LP_NUM_THREADS") if before is None else os.environ.__setitem__("LP_NUM_THREADS", before)
+            if render_threads and before is None:
+                del os.environ["LP_NUM_THREADS"]
+            elif render_threads:
+                os.environ["LP_NUM_THREADS"] = before
     return out
 
 

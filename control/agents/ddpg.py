@@ -5,6 +5,7 @@ epsilon-random + Gaussian exploration, running normalisation of the vector featu
 from __future__ import annotations
 
 import copy
+import functools
 
 import numpy as np
 import torch
@@ -98,8 +99,8 @@ class DDPGAgent:
         return list(self.critic.parameters()) + (list(self.critic2.parameters()) if self.critic2 is not None else [])
 
     # ------------------------------------------------------------------ features and actions
-    def _tensor(self, x, dtype=torch.float32) -> torch.Tensor:
-        return torch.as_tensor(x, dtype=dtype, device=self.device)
+    def _tensor(self, x) -> torch.Tensor:
+        return torch.as_tensor(x, dtype=torch.float32, device=self.device)
 
     def _features(self, obs, goal) -> torch.Tensor:
         return vector_features(self.spec.features, self._tensor(obs), self._tensor(goal), self.layout,
@@ -295,14 +296,19 @@ class DDPGAgent:
         if d.target_noise <= 0:
             return action
         noise = (torch.randn_like(action) * d.target_noise).clamp(-d.target_noise_clip, d.target_noise_clip)
-        moved = torch.zeros(action.shape[1], device=action.device)
+        return (action + noise * self._moved_parts).clamp(-1.0, 1.0)
+
+    @functools.cached_property
+    def _moved_parts(self) -> torch.Tensor:
+        """1 on the action parts the actor moves (the gripper; the camera when ACTIVE), else 0."""
+        moved = torch.zeros(self.dims["action"], device=self.device)
         if self.spec.actor == "plain" or self.layout is None:
             moved[:] = 1.0
         else:
             moved[self.layout.gripper_action[0]:self.layout.gripper_action[1]] = 1.0
             if self.camera_policy is CameraPolicy.ACTIVE:
                 moved[self.layout.camera_action[0]:self.layout.camera_action[1]] = 1.0
-        return (action + noise * moved).clamp(-1.0, 1.0)
+        return moved
 
     @staticmethod
     def _actor_loss_embedding(critic_embedding: torch.Tensor | None) -> torch.Tensor | None:
