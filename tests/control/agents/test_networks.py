@@ -216,3 +216,27 @@ def test_the_auxiliary_head_learns_cube_and_visibility_from_the_image_and_needs_
     assert after < 0.5 * before, (before, after)
     with pytest.raises(AgentConfigError, match="privileged"):
         AgentConfig(architecture="cam-static", aux_weight=1.0)
+
+
+def test_zero_embedding_init_starts_as_the_vector_agent_and_the_image_enters_after_an_update():
+    from control.agents import Batch
+
+    obs, goal, img = _inputs(64)
+    _, _, other = _inputs(64, seed=1)
+    glorot = _agent("cam-static")
+    assert not np.array_equal(glorot.act(obs, goal, img, False), glorot.act(obs, goal, other, False))
+    agent = DDPGAgent(AgentConfig(architecture="cam-static", embedding_init="zero"), DDPGConfig(), obs_dim=7, goal_dim=2,
+                      action_dim=4, layout=LAYOUT, image_shape=(64, 64, 3), seed=0)
+    np.testing.assert_array_equal(agent.act(obs, goal, img, False), agent.act(obs, goal, other, False))
+    for net in (agent.actor, agent.critic):
+        assert not net.encoder.out.weight.any() and net.encoder.conv[0].weight.any()  # only the output layer
+    rng = np.random.default_rng(0)
+    batch = Batch(obs=obs, next_obs=obs, image=img, next_image=other, goal=goal,
+                  action=rng.uniform(-1, 1, (64, 4)).astype(np.float32), reward=-np.ones(64, np.float32),
+                  terminal=np.zeros(64, np.float32))
+    for _ in range(3):
+        agent.update(batch)
+    assert agent.actor.encoder.out.weight.abs().sum() > 0  # the image's path learns
+    assert not np.array_equal(agent.act(obs, goal, img, False), agent.act(obs, goal, other, False))
+    with pytest.raises(AgentConfigError, match="embedding_init must be 'glorot' or 'zero'"):
+        AgentConfig(embedding_init="ones")
