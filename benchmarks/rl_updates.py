@@ -13,6 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
@@ -49,6 +51,14 @@ class ChannelsLast(DDPGAgent):
         return t if t is None or t.dim() != 4 else t.contiguous(memory_format=torch.channels_last)
 
 
+def compile_encoders(agent: DDPGAgent) -> DDPGAgent:
+    """torch.compile (inductor) on the image encoders of the actor and its target, the CNN passes that
+    dominate a cpu-preset update (the critic is privileged: an MLP)."""
+    for net in (agent.actor, agent.actor_target):
+        net.encoder = torch.compile(net.encoder)
+    return agent
+
+
 def time_updates(agent: DDPGAgent, b: Batch, n: int) -> float:
     for _ in range(3):
         agent.update(b)
@@ -60,8 +70,6 @@ def time_updates(agent: DDPGAgent, b: Batch, n: int) -> float:
 
 def profile_cpu_preset_update(updates: int) -> None:
     """Where an update of the cpu preset's learner (cam-active-abstr, privileged critic) spends its time."""
-    from dataclasses import replace
-
     from torch.profiler import ProfilerActivity, profile
 
     from control.experiments import PRESET_CONFIGS
@@ -89,17 +97,47 @@ def profile_cpu_preset_update(updates: int) -> None:
         print(f"{label}: {1e3 * (time.perf_counter() - t) / 10:.1f} ms")
 
 
+def compare_compiled(updates: int) -> None:
+    """An update at the cpu preset (cam-static, privileged critic), eager and with compiled encoders, on the
+    same batch, alternating twice; the first compiled updates (compilation) are not timed."""
+    from control.experiments import PRESET_CONFIGS
+
+    p = PRESET_CONFIGS["cpu"]
+    b = batch(p.ddpg.batch_size, np.random.default_rng(0))
+
+    def make():
+        return DDPGAgent(replace(p.agent, architecture="cam-static"), p.ddpg, 7, 2, 4, ObservationLayout(),
+                         (64, 64, 3), seed=0, privileged_layout=PRIV_LAYOUT, privileged_dim=20)
+
+    eager, compiled = make(), compile_encoders(make())
+    t = time.perf_counter()
+    compiled.update(b)
+    print(f"compilation (first compiled update): {time.perf_counter() - t:.1f} s")
+    rates = {"eager": [], "compiled": []}
+    for _ in range(2):
+        rates["eager"].append(time_updates(eager, b, updates))
+        rates["compiled"].append(time_updates(compiled, b, updates))
+    e, c = max(rates["eager"]), max(rates["compiled"])
+    print(f"cpu preset update, cam-static, batch {p.ddpg.batch_size}: eager {1e3 / e:.1f} ms, "
+          f"compiled encoders {1e3 / c:.1f} ms (x{c / e:.2f}; best of 2 x {updates} updates each)")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--updates", type=int, default=30)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--skip-training", action="store_true")
+    p.add_argument("--compile", action="store_true",
+                   help="only time an update at the cpu preset (cam-static), eager vs torch.compile'd encoders, and exit")
     p.add_argument("--profile", action="store_true",
                    help="only profile an update at the cpu preset (torch.profiler, operators by CPU time) and exit")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     if args.profile:
         profile_cpu_preset_update(args.updates)
+        return
+    if args.compile:
+        compare_compiled(args.updates)
         return
     b = batch(128, np.random.default_rng(0))
     variants = {
@@ -130,7 +168,6 @@ def main() -> None:
     if args.skip_training:
         return
     from control.experiments import PRESET_CONFIGS, VARIANTS, build_stage
-    from dataclasses import replace
 
     preset = PRESET_CONFIGS["cpu"]
     preset = replace(preset, loop=replace(preset.loop, epochs=1, cycles_per_epoch=2, eval_episodes=2))

@@ -253,20 +253,12 @@ class DDPGAgent:
             self.critic2.train()
             critic_loss = critic_loss + (self.critic2(c_vec, c_img, action) - y).pow(2).mean()
         step_actor = (self.updates + 1) % d.policy_delay == 0
-
-        self.actor.train()
-        actor_emb = self.actor.encoder(img) if (self.aux_head is not None and img is not None) else None
-        g, c = self.actor(vec, img, embedding=actor_emb)
-        camera_fill = None
-        if self.camera_policy is CameraPolicy.RANDOM and self.layout is not None:
-            camera_fill = action[:, self.layout.camera_action[0] : self.layout.camera_action[1]]  # what was executed
-        pi = self._assemble(g, c, camera_fill)
-        actor_loss = -self.critic(c_vec, c_img, pi, embedding=self._actor_loss_embedding(embedding)).mean() \
-            + d.action_l2 * self._pretanh_l2(g, c)
-        if actor_emb is not None:
-            actor_loss = actor_loss + self.cfg.aux_weight * self._aux_loss(actor_emb, batch.privileged)
-        values = dict(zip(("critic_loss", "actor_loss", "q_mean"),  # one device-to-host copy
-                          torch.stack([critic_loss.detach(), actor_loss.detach(), q.detach().mean()]).tolist()))
+        losses = [critic_loss, q.mean()]
+        if step_actor:  # TD3's delayed steps run no actor pass at all (the actor's CNN is most of an update)
+            actor_loss = self._actor_loss(vec, img, c_vec, c_img, action, embedding, batch.privileged)
+            losses.append(actor_loss)
+        # one device-to-host copy
+        values = dict(zip(("critic_loss", "q_mean", "actor_loss"), torch.stack([x.detach() for x in losses]).tolist()))
         if not all(np.isfinite(v) for v in values.values()):
             raise NonFiniteLossError(f"non-finite DDPG losses after {self.updates} updates: {values}; "
                                      f"lower the learning rates or check rewards/observations")
@@ -282,6 +274,21 @@ class DDPGAgent:
             self._soft_update()
         self.updates += 1
         return values
+
+    def _actor_loss(self, vec, img, c_vec, c_img, action, critic_embedding, privileged) -> torch.Tensor:
+        """-Q(s, pi(s)) + action L2 on the pre-tanh outputs (+ the auxiliary loss on the actor's encoder)."""
+        self.actor.train()
+        actor_emb = self.actor.encoder(img) if (self.aux_head is not None and img is not None) else None
+        g, c = self.actor(vec, img, embedding=actor_emb)
+        camera_fill = None
+        if self.camera_policy is CameraPolicy.RANDOM and self.layout is not None:
+            camera_fill = action[:, self.layout.camera_action[0] : self.layout.camera_action[1]]  # what was executed
+        pi = self._assemble(g, c, camera_fill)
+        loss = -self.critic(c_vec, c_img, pi, embedding=self._actor_loss_embedding(critic_embedding)).mean() \
+            + self.ddpg.action_l2 * self._pretanh_l2(g, c)
+        if actor_emb is not None:
+            loss = loss + self.cfg.aux_weight * self._aux_loss(actor_emb, privileged)
+        return loss
 
     def _aux_loss(self, embedding: torch.Tensor, privileged) -> torch.Tensor:
         """MSE of the auxiliary head against (cube xy - camera xy, visible fraction) from simulator truth."""

@@ -310,7 +310,8 @@ class Trainer:
                        "eval_s": round(eval_s, 1), "train_wall_s": round(self.wall_s - self.eval_wall_s, 1),
                        "collect_steps_per_s": round(steps_per_s, 1), "updates_per_s": round(updates_per_s, 2)}
                 for k in ("critic_loss", "actor_loss", "q_mean"):  # same columns every epoch
-                    row[k] = round(float(np.mean([l[k] for l in losses])), 5) if losses else float("nan")
+                    vals = [l[k] for l in losses if k in l]  # actor_loss: the updates that stepped the actor
+                    row[k] = round(float(np.mean(vals)), 5) if vals else float("nan")
                 self.history.append(row)
                 history.append(row)
                 self.on_event("epoch_end", self.epoch)

@@ -247,6 +247,18 @@ def test_policy_delay_steps_the_actor_and_the_targets_every_second_update_and_th
     assert not all(torch.equal(a, b) for a, b in zip(target, agent.actor_target.parameters()))
 
 
+def test_delayed_updates_run_no_actor_pass_and_report_no_actor_loss():
+    agent = _agent(twin_critics=True, policy_delay=2)
+    calls = []
+    forward = agent.actor.forward
+    agent.actor.forward = lambda *a, **k: calls.append(1) or forward(*a, **k)
+    first = agent.update(_batch())
+    assert calls == [] and set(first) == {"critic_loss", "q_mean"}  # the critics' step only
+    second = agent.update(_batch(seed=1))
+    assert calls == [1] and set(second) == {"critic_loss", "q_mean", "actor_loss"}
+    assert set(_agent().update(_batch())) == {"critic_loss", "q_mean", "actor_loss"}  # DDPG: every update
+
+
 def test_target_smoothing_is_clipped_and_leaves_a_still_camera_still():
     active = _agent(target_noise=5.0, target_noise_clip=0.1)
     a = torch.zeros(1000, 4)
