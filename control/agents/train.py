@@ -270,7 +270,7 @@ class Trainer:
         writer = SummaryWriter(str(self.run_dir / "tb"))
         try:
             while self.epoch < loop.epochs:
-                t0 = time.perf_counter()
+                t0, cpu0 = time.perf_counter(), cpu_counters()
                 collect_s = update_s = 0.0
                 steps_before, updates_before = self.env_steps, self.agent.updates
                 train_results: list[EpisodeResult] = []
@@ -308,7 +308,8 @@ class Trainer:
                        "train_success_rate": round(float(np.mean(train_stats.success)), 4),
                        "updates": self.agent.updates, "collect_s": round(collect_s, 1), "update_s": round(update_s, 1),
                        "eval_s": round(eval_s, 1), "train_wall_s": round(self.wall_s - self.eval_wall_s, 1),
-                       "collect_steps_per_s": round(steps_per_s, 1), "updates_per_s": round(updates_per_s, 2)}
+                       "collect_steps_per_s": round(steps_per_s, 1), "updates_per_s": round(updates_per_s, 2),
+                       "cpu_steal": steal_fraction(cpu0, cpu_counters())}
                 for k in ("critic_loss", "actor_loss", "q_mean"):  # same columns every epoch
                     vals = [l[k] for l in losses if k in l]  # actor_loss: the updates that stepped the actor
                     row[k] = round(float(np.mean(vals)), 5) if vals else float("nan")
@@ -321,7 +322,8 @@ class Trainer:
                 self.on_event("row_logged", self.epoch)
                 self.log(f"epoch {self.epoch}/{loop.epochs}: success {evaluation['success_rate']:.2f} "
                          f"(train {row['train_success_rate']:.2f}), env steps {self.env_steps}, {self.wall_s / 60:.1f} min; "
-                         f"collecting {steps_per_s:.0f} env steps/s, {updates_per_s:.1f} updates/s")
+                         f"collecting {steps_per_s:.0f} env steps/s, {updates_per_s:.1f} updates/s"
+                         + (f" (CPU steal {row['cpu_steal']:.0%}: timings not comparable)" if row["cpu_steal"] > 0.05 else ""))
         finally:
             collector.close()
             writer.close()
@@ -344,6 +346,31 @@ class Trainer:
             if k.startswith("eval_") or k.endswith("_loss") or k == "q_mean":
                 writer.add_scalar(f"{k}/env_steps", v, row["env_steps"])
                 writer.add_scalar(f"{k}/wall_s", v, int(row["wall_s"]))
+
+
+#: progress.csv columns that measure time or the machine, not what was learned (they differ between two
+#: runs of the same seed)
+TIMING_COLUMNS = ("wall_s", "collect_s", "update_s", "eval_s", "train_wall_s", "collect_steps_per_s", "updates_per_s",
+                  "cpu_steal")
+
+
+def cpu_counters(stat: str = "/proc/stat") -> tuple[int, int] | None:
+    """(steal, total) jiffies of all CPUs since boot from Linux's /proc/stat; None where there is none."""
+    try:
+        with open(stat) as f:
+            fields = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    # user nice system idle iowait irq softirq steal [guest guest_nice: already counted in user and nice]
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
+def steal_fraction(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float:
+    """The share of CPU time the hypervisor gave to other guests between two `cpu_counters` readings
+    (a virtual machine's 'st'): at 0.4 this machine's timings are ~2x slower. NaN where not measured."""
+    if before is None or after is None or after[1] <= before[1]:
+        return float("nan")
+    return round((after[0] - before[0]) / (after[1] - before[1]), 3)
 
 
 def _stats(results: list[EpisodeResult]) -> EpisodeStats:

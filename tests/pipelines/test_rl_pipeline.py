@@ -114,15 +114,14 @@ def test_the_same_seed_gives_the_same_first_epoch_of_make_rl_and_another_seed_ot
 
     import torch
 
-    from control.agents.train import load_checkpoint
+    from control.agents.train import TIMING_COLUMNS, load_checkpoint
     from control.experiments import stage_dir, train_curriculum
 
     def run(root, seed):
         train_curriculum("cam-static", "smoke", seed, root, stage="static-nodistr", progress=None, log=lambda s: None)
         d = stage_dir(root, "cam-static", seed, "static-nodistr")
         rows = list(csv.DictReader((d / "progress.csv").open()))
-        timing = {"wall_s", "collect_s", "update_s", "eval_s", "train_wall_s", "collect_steps_per_s", "updates_per_s"}
-        return [{k: v for k, v in r.items() if k not in timing} for r in rows], load_checkpoint(d / "checkpoint.pt")
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows], load_checkpoint(d / "checkpoint.pt")
 
     rows_a, ck_a = run(tmp_path / "a", 0)
     rows_b, ck_b = run(tmp_path / "b", 0)

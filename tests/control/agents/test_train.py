@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from control.agents.train import training_episode_seed
+from control.agents.train import cpu_counters, training_episode_seed
 from tests.control.agents.toy_run import build
 
 
@@ -83,3 +83,18 @@ def test_a_resumed_run_continues_exactly_as_an_uninterrupted_one(tmp_path):
     assert a[3] == b[3] and a[4] == b[4]
     cols = ("epoch", "env_steps", "eval_success_rate", "eval_return", "train_success_rate", "updates", "critic_loss")
     assert [[str(r[c]) for c in cols] for r in whole.history] == [[str(r[c]) for c in cols] for r in second.history]
+    if cpu_counters() is not None:  # Linux: every row says how much CPU time the machine lost to other guests
+        assert all(0 <= r["cpu_steal"] <= 1 for r in whole.history + second.history)
+
+
+def test_cpu_steal_is_the_stolen_share_of_cpu_time_between_two_readings(tmp_path):
+    from control.agents.train import steal_fraction
+
+    stat = tmp_path / "stat"
+    # user nice system idle iowait irq softirq steal guest guest_nice
+    stat.write_text("cpu  100 0 50 800 0 0 0 50 7 0\ncpu0 1 2 3\n")
+    before = cpu_counters(str(stat))
+    assert before == (50, 1000)  # guest time is already inside user
+    stat.write_text("cpu  400 0 150 1100 0 0 0 350 9 0\n")
+    assert steal_fraction(before, cpu_counters(str(stat))) == 0.3  # 300 of 1000 jiffies
+    assert cpu_counters(str(tmp_path / "missing")) is None and np.isnan(steal_fraction(None, before))
