@@ -57,7 +57,9 @@ def plot(groups: dict[str, list[list[dict]]], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    legend_rows = (len(groups) + 1) // 2
+    height = 4 + 0.22 * legend_rows  # the legend goes below both panels, two columns
+    fig, axes = plt.subplots(1, 2, figsize=(11, height), sharey=True)
     for k, (label, runs) in enumerate(groups.items()):
         colour = f"C{k}"
         for x_of, ax in ((lambda r: int(r["env_steps"]) / 1000, axes[0]), (minutes, axes[1])):
@@ -74,8 +76,9 @@ def plot(groups: dict[str, list[list[dict]]], out: Path) -> None:
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.set_ylim(0, 1)
-    axes[0].legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, (0.22 * legend_rows + 0.1) / height, 1, 1))
     replace_atomically(out, lambda tmp: fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".") or "png"))
 
 
