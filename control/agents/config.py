@@ -76,7 +76,7 @@ class AgentConfig:
     final_init: float = 3e-3
     embedding_init: str = "glorot"
     """The image encoder's output layer (the embedding added to the vector trunk): 'glorot' (with
-    weight_init='original', as every other layer); 'zero' (ours): weights and bias start at zero, so the
+    weight_init='original', as every other layer); 'zeros' (ours): weights and bias start at zero, so the
     untrained network is the vector-only one and the image enters as its gradient makes it useful (the
     zero-initialised residual branch of ReZero / Fixup)."""
     critic: str = "symmetric"
@@ -111,8 +111,8 @@ class AgentConfig:
             raise AgentConfigError(f"image_merge must be 'after_trunk' or 'after_first', got {self.image_merge!r}")
         if self.weight_init not in ("original", "torch"):
             raise AgentConfigError(f"weight_init must be 'original' or 'torch', got {self.weight_init!r}")
-        if self.embedding_init not in ("glorot", "zero"):
-            raise AgentConfigError(f"embedding_init must be 'glorot' or 'zero', got {self.embedding_init!r}")
+        if self.embedding_init not in ("glorot", "zeros"):
+            raise AgentConfigError(f"embedding_init must be 'glorot' or 'zeros', got {self.embedding_init!r}")
         if self.critic not in ("symmetric", "privileged"):
             raise AgentConfigError(f"critic must be 'symmetric' or 'privileged', got {self.critic!r}")
         if self.augment_shift_px < 0 or self.aux_weight < 0:

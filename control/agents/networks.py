@@ -63,7 +63,7 @@ def fc(n_in: int, n_out: int) -> nn.Sequential:
 def init_weights(net: nn.Module, cfg: AgentConfig, outputs: list[nn.Linear]) -> None:
     """The original's initialisation ('original'): glorot-uniform weights and zero biases for every
     conv and dense layer, the output layers uniform in +-final_init. 'torch' keeps PyTorch's.
-    ``embedding_init='zero'``: every image encoder's output layer at zero, whatever weight_init."""
+    ``embedding_init='zeros'``: every image encoder's output layer at zero, whatever weight_init."""
     if cfg.weight_init == "original":
         for m in net.modules():
             if isinstance(m, (nn.Linear, nn.Conv2d)):
@@ -72,7 +72,7 @@ def init_weights(net: nn.Module, cfg: AgentConfig, outputs: list[nn.Linear]) -> 
         for m in outputs:
             nn.init.uniform_(m.weight, -cfg.final_init, cfg.final_init)
             nn.init.uniform_(m.bias, -cfg.final_init, cfg.final_init)
-    if cfg.embedding_init == "zero":
+    if cfg.embedding_init == "zeros":
         for m in net.modules():
             if isinstance(m, ImageEncoder):
                 nn.init.zeros_(m.out.weight)

@@ -225,7 +225,7 @@ def test_zero_embedding_init_starts_as_the_vector_agent_and_the_image_enters_aft
     _, _, other = _inputs(64, seed=1)
     glorot = _agent("cam-static")
     assert not np.array_equal(glorot.act(obs, goal, img, False), glorot.act(obs, goal, other, False))
-    agent = DDPGAgent(AgentConfig(architecture="cam-static", embedding_init="zero"), DDPGConfig(), obs_dim=7, goal_dim=2,
+    agent = DDPGAgent(AgentConfig(architecture="cam-static", embedding_init="zeros"), DDPGConfig(), obs_dim=7, goal_dim=2,
                       action_dim=4, layout=LAYOUT, image_shape=(64, 64, 3), seed=0)
     np.testing.assert_array_equal(agent.act(obs, goal, img, False), agent.act(obs, goal, other, False))
     for net in (agent.actor, agent.critic):
@@ -238,5 +238,5 @@ def test_zero_embedding_init_starts_as_the_vector_agent_and_the_image_enters_aft
         agent.update(batch)
     assert agent.actor.encoder.out.weight.abs().sum() > 0  # the image's path learns
     assert not np.array_equal(agent.act(obs, goal, img, False), agent.act(obs, goal, other, False))
-    with pytest.raises(AgentConfigError, match="embedding_init must be 'glorot' or 'zero'"):
+    with pytest.raises(AgentConfigError, match="embedding_init must be 'glorot' or 'zeros'"):
         AgentConfig(embedding_init="ones")
