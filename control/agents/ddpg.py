@@ -253,12 +253,12 @@ class DDPGAgent:
             self.critic2.train()
             critic_loss = critic_loss + (self.critic2(c_vec, c_img, action) - y).pow(2).mean()
         step_actor = (self.updates + 1) % d.policy_delay == 0
-        losses = [critic_loss, q.mean()]
+        logged = [critic_loss, q.mean()]
         if step_actor:  # TD3's delayed steps run no actor pass at all (the actor's CNN is most of an update)
             actor_loss = self._actor_loss(vec, img, c_vec, c_img, action, embedding, batch.privileged)
-            losses.append(actor_loss)
-        # one device-to-host copy
-        values = dict(zip(("critic_loss", "q_mean", "actor_loss"), torch.stack([x.detach() for x in losses]).tolist()))
+            logged.append(actor_loss)
+        values = dict(zip(("critic_loss", "q_mean", "actor_loss"),  # one device-to-host copy
+                          torch.stack([x.detach() for x in logged]).tolist()))
         if not all(np.isfinite(v) for v in values.values()):
             raise NonFiniteLossError(f"non-finite DDPG losses after {self.updates} updates: {values}; "
                                      f"lower the learning rates or check rewards/observations")
