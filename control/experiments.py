@@ -84,8 +84,10 @@ class RLPreset:
     state_loop: LoopConfig
     finetune_epochs: int
     """Epochs of each curriculum stage after the first (the first trains loop.epochs)."""
-    stage_epochs: dict = field(default_factory=dict)
-    """Stage name -> its epochs, where it differs from the rule above (``--set stage_epochs='{"distractors": 10}'``)."""
+    stage_loop: dict = field(default_factory=dict)
+    """Stage name -> the LoopConfig fields in which that stage differs from ``loop`` and the epochs rule above,
+    e.g. ``{"distractors": {"epochs": 10}}`` (``--set stage_loop.distractors.epochs=10``, or the shorthand
+    ``--set stage_epochs.distractors=10``)."""
 
 
 ORIGINAL_DDPG = DDPGConfig()  # lr 1e-3, batch 128, gamma 0.98, tau 0.05, action L2 1, eps 0.2, noise 0.01
@@ -114,9 +116,12 @@ PRESET_CONFIGS = {
         state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=256),
         state_loop=LoopConfig(epochs=40, cycles_per_epoch=10, episodes_per_cycle=10, updates_per_cycle=40, n_envs=2,
                               eval_episodes=20),
-        # 12 epochs (~48k env steps, ~18 min of training + 100 evaluation episodes per epoch) for the first
-        # stage, 5 for each later one, 10 for the distractor stage (its curves still rose after 5: README).
-        finetune_epochs=5, stage_epochs={"distractors": 10},
+        # 12 epochs (~48k env steps) for the first stage, 5 for each later one, 10 for the distractor stage
+        # (its curves still rose after 5: README). The first stage updates twice as often per env step (80
+        # per cycle, the state learner's 0.2 updates per step: >= 0.9 at 32-33k env steps instead of 0.59-0.76
+        # after 45k; README, "the learner"); later stages start from its weights and keep 40.
+        finetune_epochs=5,
+        stage_loop={"static-nodistr": {"updates_per_cycle": 80}, "distractors": {"epochs": 10}},
     ),
     # The original: epoch = 20 cycles x (800 env steps + 40 gradient steps), HER 'final' k = 1.
     "paper": RLPreset(
@@ -133,9 +138,9 @@ PRESET_CONFIGS = {
 
 def apply_settings(preset: RLPreset, settings: list[str]) -> RLPreset:
     """``SECTION.FIELD=VALUE`` overrides of a preset (``--set``): sections agent, ddpg, her, loop,
-    state_agent, state_ddpg, state_loop, stage_epochs (``stage_epochs.distractors=10``), or finetune_epochs
-    alone. VALUE is JSON (numbers, true,
-    null, [a, b]) or a bare string."""
+    state_agent, state_ddpg, state_loop, stage_loop (``stage_loop.STAGE.FIELD=VALUE``, one stage's LoopConfig
+    field; ``stage_epochs.STAGE=N`` is short for ``stage_loop.STAGE.epochs=N``), or finetune_epochs alone.
+    VALUE is JSON (numbers, true, null, [a, b]) or a bare string."""
     sections = {f.name for f in fields(RLPreset)}
     for item in settings:
         key, sep, raw = item.partition("=")
@@ -147,14 +152,20 @@ def apply_settings(preset: RLPreset, settings: list[str]) -> RLPreset:
             value = raw
         value = tuple(value) if isinstance(value, list) else value
         section, _, name = key.partition(".")
+        if section == "stage_epochs" and name:
+            section, name = "stage_loop", f"{name}.epochs"
         if section not in sections:
             raise AgentConfigError(f"--set {item!r}: unknown section {section!r}; choose one of {sorted(sections)}")
         if not name:
             preset = replace(preset, **{section: value})
             continue
         cfg = getattr(preset, section)
-        if isinstance(cfg, dict):  # stage_epochs.<stage>=N
-            preset = replace(preset, **{section: {**cfg, name: value}})
+        if isinstance(cfg, dict):  # stage_loop.<stage>.<field>=VALUE
+            stage, _, field_ = name.rpartition(".")
+            if not stage:
+                raise AgentConfigError(f"--set {item!r}: expected stage_loop.STAGE.FIELD=VALUE, "
+                                       f"e.g. stage_loop.distractors.epochs=10")
+            preset = replace(preset, **{section: {**cfg, stage: {**cfg.get(stage, {}), field_: value}}})
             continue
         names = {f.name for f in fields(cfg)}
         if name not in names:
@@ -163,16 +174,27 @@ def apply_settings(preset: RLPreset, settings: list[str]) -> RLPreset:
             preset = replace(preset, **{section: replace(cfg, **{name: value})})
         except (TypeError, ValueError) as e:
             raise AgentConfigError(f"--set {item!r}: {e}") from None
-    if not isinstance(preset.stage_epochs, dict):
-        raise AgentConfigError(f"stage_epochs must be a JSON object of stage -> epochs, e.g. "
-                               f"--set stage_epochs='{{\"distractors\": 10}}', got {preset.stage_epochs!r}")
-    stages = {st.name for _, chain in VARIANTS.values() for st in chain}
-    for name, epochs in preset.stage_epochs.items():
-        if name not in stages:
-            raise AgentConfigError(f"stage_epochs: no curriculum has a stage {name!r}; stages: {sorted(stages)}")
-        if not isinstance(epochs, int) or epochs < 1:
-            raise AgentConfigError(f"stage_epochs.{name}: epochs must be an integer >= 1, got {epochs!r}")
+    _check_stage_loop(preset.stage_loop)
     return preset
+
+
+def _check_stage_loop(stage_loop) -> None:
+    example = '--set stage_loop=\'{"distractors": {"epochs": 10}}\''
+    if not isinstance(stage_loop, dict) or not all(isinstance(v, dict) for v in stage_loop.values()):
+        raise AgentConfigError(f"stage_loop must be a JSON object of stage -> {{LoopConfig field: value}}, e.g. "
+                               f"{example}, got {stage_loop!r}")
+    stages = {st.name for _, chain in VARIANTS.values() for st in chain}
+    loop_fields = {f.name for f in fields(LoopConfig)}
+    for name, values in stage_loop.items():
+        if name not in stages:
+            raise AgentConfigError(f"stage_loop: no curriculum has a stage {name!r}; stages: {sorted(stages)}")
+        for key, value in values.items():
+            if key not in loop_fields:
+                raise AgentConfigError(f"stage_loop.{name}: LoopConfig has no field {key!r}; fields: "
+                                       f"{sorted(loop_fields)}")
+            if key in ("epochs", "updates_per_cycle") and (isinstance(value, bool) or not isinstance(value, int)
+                                                             or value < 1):
+                raise AgentConfigError(f"stage_loop.{name}.{key} must be an integer >= 1, got {value!r}")
 
 
 def layout_of(env) -> ObservationLayout:
@@ -246,6 +268,15 @@ def load_policy(checkpoint: Path, env, device: str = "cpu") -> tuple[DDPGAgent, 
     return agent, {**ck["config"], "epoch": ck["epoch"], "env_steps": ck["env_steps"], "wall_s": ck["wall_s"]}
 
 
+def stage_loop_config(preset: RLPreset, stage: Stage, is_state: bool = False, overrides: dict | None = None) -> LoopConfig:
+    """The LoopConfig one stage trains with: the preset's loop (state_loop for the state learner), the
+    finetune epochs for a later stage, then the stage's ``stage_loop`` entry, then ``overrides``."""
+    loop_cfg = preset.state_loop if is_state else preset.loop
+    if stage.finetune:
+        loop_cfg = replace(loop_cfg, epochs=preset.finetune_epochs)
+    return replace(loop_cfg, **{**preset.stage_loop.get(stage.name, {}), **(overrides or {})})
+
+
 def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir: Path, overrides: dict,
                 record_extra: dict | None = None, device: str = "cpu") -> tuple[Trainer, dict]:
     """The trainer of one curriculum stage and the record that its config.json and checkpoints carry
@@ -256,12 +287,7 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
     agent_cfg = replace(preset.state_agent if is_state else preset.agent, architecture=arch,
                         camera_override=stage.camera_override)
     ddpg_cfg = preset.state_ddpg if is_state else preset.ddpg
-    loop_cfg = preset.state_loop if is_state else preset.loop
-    if stage.finetune:
-        loop_cfg = replace(loop_cfg, epochs=preset.finetune_epochs)
-    if stage.name in preset.stage_epochs:
-        loop_cfg = replace(loop_cfg, epochs=int(preset.stage_epochs[stage.name]))
-    loop_cfg = replace(loop_cfg, **overrides)
+    loop_cfg = stage_loop_config(preset, stage, is_state, overrides)
     vis = stage.env_kwargs.get("visibility_reward", 0.0)
     ddpg_cfg = replace(ddpg_cfg, target_clip=(-1.0 / (1 - ddpg_cfg.gamma), vis / (1 - ddpg_cfg.gamma)))
     her_cfg = replace(preset.her, info_keys=("detected",) if vis else ())

@@ -59,6 +59,28 @@ def test_settings_override_the_preset_and_bad_ones_are_refused_with_the_choices(
             experiments.apply_settings(experiments.PRESET_CONFIGS["cpu"], [bad])
 
 
+def test_stage_loop_sets_one_stages_loop_fields_and_bad_entries_are_refused():
+    cpu = experiments.PRESET_CONFIGS["cpu"]
+    static, active, distr = experiments.VARIANTS["cam-active-abstr"][1]
+    loops = [experiments.stage_loop_config(cpu, st) for st in (static, active, distr)]
+    # the cpu preset: the first stage updates twice as often, the distractor stage trains 10 epochs
+    assert [(lc.epochs, lc.updates_per_cycle) for lc in loops] == [(12, 80), (5, 40), (10, 40)]
+    assert experiments.stage_loop_config(cpu, static, overrides={"updates_per_cycle": 8}).updates_per_cycle == 8
+    p = experiments.apply_settings(cpu, ["stage_epochs.distractors=7", "stage_loop.active-nodistr.updates_per_cycle=60"])
+    assert experiments.stage_loop_config(p, distr).epochs == 7
+    assert experiments.stage_loop_config(p, distr).updates_per_cycle == 40
+    assert experiments.stage_loop_config(p, active).updates_per_cycle == 60
+    assert p.stage_loop["static-nodistr"] == {"updates_per_cycle": 80}  # untouched entries stay
+    assert experiments.stage_loop_config(p, static).epochs == cpu.loop.epochs
+    for bad, words in (("stage_loop.nowhere.epochs=3", "no curriculum has a stage 'nowhere'"),
+                       ("stage_loop.distractors.speed=3", "no field 'speed'"),
+                       ("stage_epochs.distractors=0", "integer >= 1"),
+                       ("stage_loop.distractors=3", "stage_loop.STAGE.FIELD=VALUE"),
+                       ('stage_loop=[1]', "JSON object of stage")):
+        with pytest.raises(experiments.AgentConfigError, match=words):
+            experiments.apply_settings(cpu, [bad])
+
+
 @pytest.mark.parametrize("content", [b"", b"not a checkpoint at all", None])
 def test_a_garbage_or_truncated_checkpoint_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys, content):
     """--init with a garbage file, and a truncated checkpoint.pt found by a resuming run."""
