@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import functools
 import json
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -24,6 +24,7 @@ from control.agents import (
 )
 from control.agents.config import LEGACY_AGENT_CONFIG, to_dict
 from control.camera import CameraPolicy
+from perception.detector import SimulatedDetector, SimulatedDetectorParams
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,10 @@ class RLPreset:
     state_loop: LoopConfig
     finetune_epochs: int
     """Epochs of each curriculum stage after the first (the first trains loop.epochs)."""
+    sim_detector: str = "paper"
+    """The simulated detector in the training loop (`sim_detector_params`): 'paper' (the paper's p(v)),
+    'calibrated' (``<artifacts>/detector/calibration.json`` of `make detector`), 'auto' (calibrated where
+    that file exists, else paper) or the path of a calibration JSON. ``--sim-detector`` overrides it."""
     stage_loop: dict = field(default_factory=dict)
     """Stage name -> the LoopConfig fields in which that stage differs from ``loop`` and the epochs rule above,
     e.g. ``{"distractors": {"epochs": 10}}`` (``--set stage_loop.distractors.epochs=10``, or the shorthand
@@ -268,6 +273,29 @@ def load_policy(checkpoint: Path, env, device: str = "cpu") -> tuple[DDPGAgent, 
     return agent, {**ck["config"], "epoch": ck["epoch"], "env_steps": ck["env_steps"], "wall_s": ck["wall_s"]}
 
 
+SIM_DETECTOR_CHOICES = ("auto", "paper", "calibrated")
+
+
+def sim_detector_params(choice: str, root: Path) -> tuple[SimulatedDetectorParams, dict]:
+    """The simulated detector's parameters for ``choice`` ('paper', 'calibrated', 'auto' or a JSON path; see
+    RLPreset.sim_detector) and the record config.json keeps of it (choice, file, params). ``root``: the
+    preset's artifacts folder, where `make detector` wrote detector/calibration.json."""
+    calib = Path(root) / "detector" / "calibration.json"
+    if choice == "auto":
+        choice = "calibrated" if calib.exists() else "paper"
+    if choice == "paper":
+        params, source = SimulatedDetectorParams(), None
+    else:
+        path = calib if choice == "calibrated" else Path(choice)
+        if not path.exists():
+            raise FileNotFoundError(
+                f"--sim-detector {choice}: no calibration at {path}; run `make detector` first (it writes "
+                f"{calib}), name a calibration JSON, or train with --sim-detector paper")
+        params, source = SimulatedDetectorParams.from_json(path), str(path)
+    return params, {"choice": "paper" if source is None else ("calibrated" if choice == "calibrated" else "file"),
+                    "file": source, "params": asdict(params)}
+
+
 def stage_loop_config(preset: RLPreset, stage: Stage, is_state: bool = False, overrides: dict | None = None) -> LoopConfig:
     """The LoopConfig one stage trains with: the preset's loop (state_loop for the state learner), the
     finetune epochs for a later stage, then the stage's ``stage_loop`` entry, then ``overrides``."""
@@ -278,10 +306,12 @@ def stage_loop_config(preset: RLPreset, stage: Stage, is_state: bool = False, ov
 
 
 def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir: Path, overrides: dict,
-                record_extra: dict | None = None, device: str = "cpu") -> tuple[Trainer, dict]:
+                record_extra: dict | None = None, device: str = "cpu",
+                detector: SimulatedDetectorParams | None = None) -> tuple[Trainer, dict]:
     """The trainer of one curriculum stage and the record that its config.json and checkpoints carry
     (``record_extra``: what the caller adds, e.g. git sha and versions). ``overrides``: LoopConfig fields.
-    ``device``: where the updates run (collection workers act on the CPU)."""
+    ``device``: where the updates run (collection workers act on the CPU). ``detector``: the simulated
+    detector of the training and evaluation envs (None: the paper's p(v))."""
     arch, _ = VARIANTS[variant]
     is_state = arch == "state"
     agent_cfg = replace(preset.state_agent if is_state else preset.agent, architecture=arch,
@@ -291,7 +321,7 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
     vis = stage.env_kwargs.get("visibility_reward", 0.0)
     ddpg_cfg = replace(ddpg_cfg, target_clip=(-1.0 / (1 - ddpg_cfg.gamma), vis / (1 - ddpg_cfg.gamma)))
     her_cfg = replace(preset.her, info_keys=("detected",) if vis else ())
-    env_kwargs = dict(stage.env_kwargs)
+    env_kwargs = {**stage.env_kwargs, "detector": SimulatedDetector(detector or SimulatedDetectorParams())}
     if agent_cfg.critic == "privileged":
         env_kwargs["privileged_state"] = True
     make_env = functools.partial(gym.make, stage.env_id, **env_kwargs)
@@ -347,6 +377,23 @@ def read_stage_record(run_dir: Path) -> dict:
     return json.loads(path.read_text())
 
 
+def _check_same_detector(run_dir: Path, det_record: dict) -> None:
+    """A stage that has a checkpoint continues only with the simulated detector it trained with (a record
+    from before the option means the paper's p(v), the only one there was)."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.json").exists() or not any((run_dir / f).exists() for f in
+                                                         ("checkpoint.pt", "checkpoint.prev.pt")):
+        return
+    before = read_stage_record(run_dir).get("sim_detector") or {"choice": "paper",
+                                                                "params": asdict(SimulatedDetectorParams())}
+    if json.dumps(before["params"], sort_keys=True) != json.dumps(json.loads(json.dumps(det_record["params"])),
+                                                                  sort_keys=True):
+        raise AgentConfigError(
+            f"{run_dir} trained with the {before['choice']} simulated detector ({before.get('file') or 'paper p(v)'}); "
+            f"continuing it with the {det_record['choice']} one ({det_record.get('file') or 'paper p(v)'}) would mix "
+            f"two detectors in one run: pass --sim-detector {before.get('file') or before['choice']}, or --tag a new run")
+
+
 def cycle_progress():
     """A progress bar over each epoch's cycles on a terminal; none in a log, where the trainer's one line
     per epoch says enough."""
@@ -377,7 +424,8 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
                      settings: Sequence[str] = (), tag: str = "", resume: Path | None = None,
                      stage: str | None = None, init: Path | None = None,
                      progress: Callable[[], Callable | None] | None = cycle_progress,
-                     log: Callable[[str], None] = print, device: str = "auto") -> list[dict]:
+                     log: Callable[[str], None] = print, device: str = "auto",
+                     sim_detector: str | None = None) -> list[dict]:
     """Train ``variant`` at ``preset`` (a key of PRESET_CONFIGS, changed by ``settings``, SECTION.FIELD=VALUE
     as `apply_settings`) through its curriculum, each stage in its folder under ``root`` (a preset's
     artifacts folder; `stage_dir`). A stage starts from the previous stage's checkpoint (weights +
@@ -385,7 +433,8 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
     from its last epoch. ``resume``: a stage folder to continue (its config.json names the stage; the
     stages before it are taken as done). ``stage``: train only this one. ``overrides``: LoopConfig fields
     (epochs, n_envs). ``progress``: called once per stage for the trainer's per-cycle callback. ``device``:
-    where the updates run ('auto': CUDA when torch sees a GPU).
+    where the updates run ('auto': CUDA when torch sees a GPU). ``sim_detector``: the simulated detector in
+    the loop (None: the preset's; `sim_detector_params`); a stage resumes only with the one it started with.
     Returns one summary per stage trained (stage, epochs, env_steps, wall_s, dir), which it also logs.
     Raises ExperimentError (unknown variant or stage), AgentConfigError (a bad setting or checkpoint),
     FileNotFoundError, NonFiniteLossError."""
@@ -397,6 +446,7 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         raise ExperimentError(f"unknown variant {variant!r}; choose one of {sorted(VARIANTS)}")
     device = resolve_device(device)  # before any env is made
     preset_cfg = apply_settings(PRESET_CONFIGS[preset], list(settings))
+    det_params, det_record = sim_detector_params(sim_detector or preset_cfg.sim_detector, root)
     _, stages = VARIANTS[variant]
     names = [s.name for s in stages]
     if stage and stage not in names:
@@ -410,11 +460,12 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         if skip:
             previous = run_dir / "checkpoint.pt"
             continue
+        _check_same_detector(run_dir, det_record)
         trainer, record = build_stage(variant, st, preset_cfg, seed, run_dir, dict(overrides or {}), run_info(),
-                                      device=device)
-        record["settings"], record["tag"] = list(settings), tag
+                                      device=device, detector=det_params)
+        record["settings"], record["tag"], record["sim_detector"] = list(settings), tag, det_record
         write_json(run_dir / "config.json", record, default=str)
-        log(f"== {variant} / {st.name} (seed {seed}) -> {run_dir}")
+        log(f"== {variant} / {st.name} (seed {seed}, simulated detector: {det_record['choice']}) -> {run_dir}")
         log(trainer.replay.describe())
         resumed = trainer.resume()
         if trainer.epoch >= trainer.loop.epochs:

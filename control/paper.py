@@ -161,14 +161,16 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
 
 def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *, train: bool = True,
               evaluate: bool = True, eval_cfg: EvalConfig | None = None, tag: str = "",
-              log: Callable[[str], None] = print, progress: Callable | None = None, device: str = "auto") -> Path:
+              log: Callable[[str], None] = print, progress: Callable | None = None, device: str = "auto",
+              sim_detector: str | None = None) -> Path:
     """Train every (variant, seed) at ``preset`` through its curriculum under ``root`` (finished stages are
     skipped, interrupted ones resume), evaluate those of Table 1 with the real detector (``eval_cfg``,
     default the preset's EVAL_PRESETS entry; evaluated policies are not evaluated again), copy Table 1
     to <root>/paper and draw Fig. 2 there. Returns <root>/paper. Raises what `train_curriculum` and
     `evaluate_runs` raise (ExperimentError for an unknown variant). ``tag``: the runs of `make rl ARGS=--tag`
     (trained, evaluated and drawn from rl/<variant>+<tag>/). ``device``: where updates, the real detector and
-    the policies compute ('auto': CUDA when torch sees a GPU)."""
+    the policies compute ('auto': CUDA when torch sees a GPU). ``sim_detector``: the simulated detector in
+    training (None: the preset's; `control.experiments.sim_detector_params`)."""
     from control.evaluation import EVAL_PRESETS, evaluate_runs, report
     from control.experiments import train_curriculum
 
@@ -180,7 +182,7 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         for v in variants:
             for s in seeds:
                 log(f"\n##### rl: {v}, seed {s} ({preset})")
-                train_curriculum(v, preset, s, root, tag=tag, log=log, device=device)
+                train_curriculum(v, preset, s, root, tag=tag, log=log, device=device, sim_detector=sim_detector)
     out = root / "paper"
     if evaluate:
         in_table = [v for v in variants if v in TABLE1 or v in ("cam-active-abstr-scratch", "cam-active-abstr-randpre")]

@@ -34,6 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tag", default="", help="the runs of `make rl ARGS='--tag TAG'` (rl/<variant>+<tag>/)")
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                    help="where updates, the real detector and the policies compute (auto: CUDA when torch sees a GPU)")
+    p.add_argument("--sim-detector", default=None, metavar="paper|calibrated|auto|FILE",
+                   help="the simulated detector in training (default: the preset's; see `make rl`)")
     args = p.parse_args(argv)
     import torch
 
@@ -41,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     root = artifacts_dir(args.preset)
     try:
         run_paper(args.preset, root, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval, progress=progress,
-                  tag=args.tag, device=args.device)
+                  tag=args.tag, device=args.device, sim_detector=args.sim_detector)
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -2,6 +2,7 @@
 detector in the loop.
 
     python -m pipelines.rl --variant cam-active-abstr --preset cpu --seed 0 [--stage NAME] [--resume RUN_DIR]
+                           [--sim-detector paper|calibrated|auto|FILE]
 
 Each stage trains in its own folder artifacts/<preset>/rl/<variant>/seed<k>/<stage>/ (checkpoint.pt,
 checkpoint.prev.pt, replay/, progress.csv, tb/, config.json); a stage starts from the previous stage's checkpoint
@@ -39,6 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                    help="where the updates run (auto: CUDA when torch sees a GPU); collection acts on the CPU")
     p.add_argument("--tag", default="", help="run folder <variant>+<tag> (keeps an ablation apart from the preset's run)")
+    p.add_argument("--sim-detector", default=None, metavar="paper|calibrated|auto|FILE",
+                   help="the simulated detector in the loop: the paper's p(v), the calibration.json of `make detector`, "
+                        "calibrated where it exists, or a calibration JSON (default: the preset's; recorded in config.json)")
     args = p.parse_args(argv)
     overrides = {k: v for k, v in (("epochs", args.epochs), ("n_envs", args.n_envs)) if v is not None}
     try:
@@ -47,9 +51,11 @@ def main(argv: list[str] | None = None) -> int:
             args.variant, args.seed = rec["variant"], rec["seed"]
             args.settings = args.settings or rec.get("settings", [])
             args.tag = args.tag or rec.get("tag", "")
+            recorded = rec.get("sim_detector") or {"choice": "paper"}
+            args.sim_detector = args.sim_detector or recorded.get("file") or recorded["choice"]
         train_curriculum(args.variant, args.preset, args.seed, artifacts_dir(args.preset), overrides=overrides,
                          settings=args.settings, tag=args.tag, resume=args.resume, stage=args.stage, init=args.init,
-                         device=args.device)
+                         device=args.device, sim_detector=args.sim_detector)
     except (ExperimentError, AgentConfigError, FileNotFoundError, NonFiniteLossError, DeviceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

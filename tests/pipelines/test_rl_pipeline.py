@@ -81,6 +81,56 @@ def test_stage_loop_sets_one_stages_loop_fields_and_bad_entries_are_refused():
             experiments.apply_settings(cpu, [bad])
 
 
+def _calibration(root, p_full=0.5):
+    from perception.detector import PiecewiseLinear, SimulatedDetectorParams
+
+    params = SimulatedDetectorParams(detection_probability=PiecewiseLinear((0.0, 1.0), (0.0, p_full)), source="test")
+    (root / "detector").mkdir(parents=True, exist_ok=True)
+    params.to_json(root / "detector" / "calibration.json")
+    return params
+
+
+def test_sim_detector_choices_resolve_to_the_paper_curve_the_calibration_or_a_file(tmp_path):
+    from perception.detector import SimulatedDetectorParams
+
+    assert experiments.sim_detector_params("paper", tmp_path)[0] == SimulatedDetectorParams()
+    assert experiments.sim_detector_params("auto", tmp_path)[1]["choice"] == "paper"  # no detector run yet
+    with pytest.raises(FileNotFoundError, match="make detector"):
+        experiments.sim_detector_params("calibrated", tmp_path)
+    params = _calibration(tmp_path)
+    for choice, name in (("calibrated", "calibrated"), ("auto", "calibrated"),
+                         (str(tmp_path / "detector" / "calibration.json"), "file")):
+        got, record = experiments.sim_detector_params(choice, tmp_path)
+        assert got == params and record["choice"] == name and record["params"]["source"] == "test"
+    assert experiments.PRESET_CONFIGS["paper"].sim_detector == "paper"
+
+
+def test_the_training_envs_detect_with_the_chosen_simulated_detector(tmp_path):
+    params = _calibration(tmp_path)
+    stage0 = experiments.VARIANTS["cam-static"][1][0]
+    trainer, _ = experiments.build_stage("cam-static", stage0, experiments.PRESET_CONFIGS["smoke"], 0, tmp_path / "run", {},
+                                         detector=params)
+    env = trainer.make_env()
+    try:
+        assert env.unwrapped.detector.params == params
+    finally:
+        env.close()
+
+
+def test_a_stage_continues_only_with_the_simulated_detector_it_started_with(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(stage, "artifacts_dir", lambda preset: tmp_path / preset)
+    _calibration(tmp_path / "smoke")
+    args = ["--variant", "state", "--preset", "smoke", "--epochs", "1"]
+    assert stage.main(args + ["--sim-detector", "calibrated"]) == 0
+    run = tmp_path / "smoke/rl/state/seed0/state"
+    assert json.loads((run / "config.json").read_text())["sim_detector"]["choice"] == "calibrated"
+    capsys.readouterr()
+    assert stage.main(args + ["--sim-detector", "paper"]) == 2
+    err = capsys.readouterr().err
+    assert "trained with the calibrated simulated detector" in err and "--sim-detector" in err
+    assert stage.main(["--resume", str(run), "--preset", "smoke"]) == 0  # --resume takes the recorded one
+
+
 @pytest.mark.parametrize("content", [b"", b"not a checkpoint at all", None])
 def test_a_garbage_or_truncated_checkpoint_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys, content):
     """--init with a garbage file, and a truncated checkpoint.pt found by a resuming run."""
