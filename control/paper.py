@@ -8,14 +8,17 @@ small results. ``root`` is a preset's artifacts folder (artifacts/<preset>): run
 from __future__ import annotations
 
 import csv
+import functools
 import io
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from control.experiments import VARIANTS, ExperimentError, run_name, stage_dir
-from data.io import save_torch, write_bytes, write_text
+from control.grid import Cell, run_cells
+from data.io import save_torch, write_bytes, write_json, write_text
 
 if TYPE_CHECKING:
     from control.evaluation import EvalConfig
@@ -159,10 +162,20 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
     return written
 
 
+def train_cell(variant: str, seed: int, *, preset: str, root: Path, tag: str = "", device: str = "auto",
+               sim_detector: str | None = None, log: Callable[[str], None] = print) -> list[dict]:
+    """One cell of the grid: `control.experiments.train_curriculum` of (variant, seed); its stage summaries."""
+    from control.experiments import train_curriculum
+
+    log(f"\n##### rl: {variant}, seed {seed} ({preset})")
+    return train_curriculum(variant, preset, seed, root, tag=tag, log=log, device=device, sim_detector=sim_detector)
+
+
 def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *, train: bool = True,
               evaluate: bool = True, eval_cfg: EvalConfig | None = None, tag: str = "",
               log: Callable[[str], None] = print, progress: Callable | None = None, device: str = "auto",
-              sim_detector: str | None = None) -> Path:
+              sim_detector: str | None = None, engine: str = "local", ray_cpus: int | None = None,
+              cpus_per_cell: float = 2, retries: int = 2) -> Path:
     """Train every (variant, seed) at ``preset`` through its curriculum under ``root`` (finished stages are
     skipped, interrupted ones resume), evaluate those of Table 1 with the real detector (``eval_cfg``,
     default the preset's EVAL_PRESETS entry; evaluated policies are not evaluated again), copy Table 1
@@ -170,20 +183,31 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     `evaluate_runs` raise (ExperimentError for an unknown variant). ``tag``: the runs of `make rl ARGS=--tag`
     (trained, evaluated and drawn from rl/<variant>+<tag>/). ``device``: where updates, the real detector and
     the policies compute ('auto': CUDA when torch sees a GPU). ``sim_detector``: the simulated detector in
-    training (None: the preset's; `control.experiments.sim_detector_params`)."""
+    training (None: the preset's; `control.experiments.sim_detector_params`). ``engine``: 'local' trains the
+    cells one after the other here, 'ray' as Ray tasks of ``cpus_per_cell`` CPUs each (`control.grid`; a local
+    Ray of ``ray_cpus`` CPUs, or RAY_ADDRESS's cluster), each retried ``retries`` times; the cells' times go
+    to <root>/paper/grid.json. Raises control.grid.GridError naming the cells that failed (after the others
+    finished; nothing is evaluated then)."""
     from control.evaluation import EVAL_PRESETS, evaluate_runs, report
-    from control.experiments import train_curriculum
 
     root = Path(root)
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
         raise ExperimentError(f"unknown variant(s) {unknown}; choose from {sorted(VARIANTS)}")
-    if train:
-        for v in variants:
-            for s in seeds:
-                log(f"\n##### rl: {v}, seed {s} ({preset})")
-                train_curriculum(v, preset, s, root, tag=tag, log=log, device=device, sim_detector=sim_detector)
     out = root / "paper"
+    if train:
+        cells = [Cell(v, s) for v in variants for s in seeds]
+        # a Ray task logs through its own print (Ray forwards it); the local engine through ``log``
+        cell_fn = functools.partial(train_cell, preset=preset, root=root, tag=tag, device=device,
+                                    sim_detector=sim_detector, **({"log": log} if engine == "local" else {}))
+        log(f"\n##### rl: {len(cells)} cells ({preset}, engine {engine})")
+        t0 = time.time()
+        done = run_cells(cells, cell_fn, engine=engine, num_cpus=ray_cpus, cpus_per_cell=cpus_per_cell,
+                         gpus_per_cell=1 if device == "cuda" else 0, retries=retries, log=log)
+        write_json(out / "grid.json", {
+            "engine": engine, "cpus_per_cell": cpus_per_cell, "wall_s": round(time.time() - t0, 1),
+            "cells": [{"variant": c.variant, "seed": c.seed, "wall_s": r["wall_s"], "stages": r["result"]}
+                      for c, r in done.items()]})
     if evaluate:
         in_table = [v for v in variants if v in TABLE1 or v in ("cam-active-abstr-scratch", "cam-active-abstr-randpre")]
         log(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")

@@ -1,7 +1,11 @@
 """`make paper`: the paper's experiments — every variant over several seeds through its curriculum,
 evaluated with the real detector, aggregated into Table 1 and the two panels of Fig. 2.
 
-    python -m pipelines.paper --preset cpu --variants cam-static cam-active-abstr --seeds 0 1
+    python -m pipelines.paper --preset cpu --variants cam-static cam-active-abstr --seeds 0 1 [--engine ray|local]
+
+The (variant, seed) cells train as Ray tasks (`control.grid`): on a local Ray that the command starts with
+all of this machine's CPUs (--ray-cpus), or on an existing cluster with RAY_ADDRESS=...; each reserves
+--cpus-per-cell CPUs (and a GPU with --device cuda). --engine local trains them one after the other.
 
 Finished stages are skipped and interrupted ones resume (control.experiments.train_curriculum),
 evaluated policies are not evaluated again (control.evaluation). Writes artifacts/<preset>/paper/:
@@ -16,6 +20,7 @@ import sys
 from pathlib import Path
 
 from control.experiments import user_errors
+from control.grid import ENGINES, GridError
 from control.paper import GRID, export_results, run_paper
 from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, artifacts_dir, progress
@@ -36,6 +41,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="where updates, the real detector and the policies compute (auto: CUDA when torch sees a GPU)")
     p.add_argument("--sim-detector", default=None, metavar="paper|calibrated|auto|FILE",
                    help="the simulated detector in training (default: the preset's; see `make rl`)")
+    p.add_argument("--engine", choices=ENGINES, default="ray",
+                   help="ray: the (variant, seed) cells as Ray tasks, on a local Ray or on RAY_ADDRESS's cluster; "
+                        "local: one after the other in this process")
+    p.add_argument("--ray-cpus", type=int, default=None, help="CPUs of the local Ray (default: all of this machine's)")
+    p.add_argument("--cpus-per-cell", type=float, default=2,
+                   help="CPUs each cell reserves (its 2 env workers and its updates at the cpu preset)")
+    p.add_argument("--retries", type=int, default=2, help="tries again of a cell whose worker died or hit an OSError")
     args = p.parse_args(argv)
     import torch
 
@@ -43,10 +55,14 @@ def main(argv: list[str] | None = None) -> int:
     root = artifacts_dir(args.preset)
     try:
         run_paper(args.preset, root, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval, progress=progress,
-                  tag=args.tag, device=args.device, sim_detector=args.sim_detector)
+                  tag=args.tag, device=args.device, sim_detector=args.sim_detector, engine=args.engine,
+                  ray_cpus=args.ray_cpus, cpus_per_cell=args.cpus_per_cell, retries=args.retries)
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except (GridError, ImportError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     if args.export:
         written = export_results(root, args.variants, args.seeds, args.export, args.tag)
         print(f"exported {len(written)} files to {args.export}")

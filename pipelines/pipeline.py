@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from control.experiments import user_errors
+from control.grid import GridError
 from control.paper import run_paper
 from data.generate import DATASET_PRESETS, build_dataset
 from perception.devices import DEVICE_CHOICES
@@ -200,10 +201,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(2)  # the evaluation's (eval-real-detector --threads); training sets its own
     try:
         run_paper(args.preset, artifacts_dir(args.preset), [args.variant], [args.seed], progress=progress,
-                  device=args.device)
+                  device=args.device, engine="local")
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except GridError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     stamp("done")
     if args.check:
         try:

@@ -1,0 +1,86 @@
+"""The grid engine: every cell runs, what a retry can mend is retried, failures are named after the others
+finished; the Ray engine runs the smoke grid on a local 2-CPU Ray (slow)."""
+
+import json
+
+import pytest
+
+from control.grid import Cell, GridError, run_cells
+
+
+def _flaky_cells(tmp_path):
+    """A cell function: seed 1 hits an OSError on its first try, seed 2 a user's error every time."""
+
+    def train(variant, seed):
+        marker = tmp_path / f"{variant}-{seed}.tried"
+        tries = int(marker.read_text()) + 1 if marker.exists() else 1
+        marker.write_text(str(tries))
+        if seed == 1 and tries == 1:
+            raise OSError("disk went away")
+        if seed == 2:
+            raise ValueError("bad setting")
+        return {"variant": variant, "seed": seed}
+
+    return train
+
+
+def test_local_engine_retries_what_a_retry_mends_and_names_the_cells_that_failed(tmp_path):
+    cells = [Cell("v", s) for s in (0, 1, 2, 3)]
+    lines = []
+    with pytest.raises(GridError) as e:
+        run_cells(cells, _flaky_cells(tmp_path), engine="local", retries=1, log=lines.append)
+    assert e.value.failed == {Cell("v", 2): "ValueError: bad setting"}
+    assert "1 of 4 cells failed" in str(e.value) and "v/seed2" in str(e.value)
+    tries = {s: int((tmp_path / f"v-{s}.tried").read_text()) for s in (0, 1, 2, 3)}
+    assert tries == {0: 1, 1: 2, 2: 1, 3: 1}  # the OSError retried once, the user's error not, seed 3 still ran
+    assert any("v/seed1: try 1 failed (OSError: disk went away); retrying" in line for line in lines)
+
+
+def test_local_engine_without_retries_fails_a_cell_at_its_first_error(tmp_path):
+    with pytest.raises(GridError) as e:
+        run_cells([Cell("v", 1)], _flaky_cells(tmp_path), engine="local", retries=0, log=lambda _: None)
+    assert e.value.failed == {Cell("v", 1): "OSError: disk went away"}
+    done = run_cells([Cell("v", 1)], _flaky_cells(tmp_path), engine="local", retries=0, log=lambda _: None)
+    assert done[Cell("v", 1)]["result"] == {"variant": "v", "seed": 1}
+
+
+def test_bad_engine_or_retries_are_refused():
+    with pytest.raises(ValueError, match="engine must be one of"):
+        run_cells([Cell("v", 0)], lambda v, s: None, engine="slurm")
+    with pytest.raises(ValueError, match="retries must be >= 0"):
+        run_cells([Cell("v", 0)], lambda v, s: None, engine="local", retries=-1)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+@pytest.mark.slow
+def test_ray_engine_retries_and_names_failures_like_the_local_one(tmp_path, local_ray):
+    cells = [Cell("v", s) for s in (0, 1, 2)]
+    with pytest.raises(GridError) as e:
+        run_cells(cells, _flaky_cells(tmp_path), engine="ray", cpus_per_cell=1, retries=1, log=lambda _: None)
+    assert e.value.failed == {Cell("v", 2): "ValueError: bad setting"}
+    assert int((tmp_path / "v-1.tried").read_text()) == 2 and int((tmp_path / "v-2.tried").read_text()) == 1
+    with pytest.raises(ValueError, match="reserves 4 CPUs but the Ray cluster has 2"):
+        run_cells(cells, _flaky_cells(tmp_path), engine="ray", cpus_per_cell=4, log=lambda _: None)
+
+
+@pytest.mark.slow
+def test_the_smoke_grid_trains_through_a_local_2_cpu_ray(tmp_path, local_ray):
+    from control.paper import run_paper
+
+    out = run_paper("smoke", tmp_path, ["cam-static"], [0, 1], evaluate=False, engine="ray", cpus_per_cell=1,
+                    log=lambda _: None)
+    for seed in (0, 1):
+        for st in ("static-nodistr", "distractors"):
+            rows = (tmp_path / f"rl/cam-static/seed{seed}/{st}/progress.csv").read_text().splitlines()
+            assert len(rows) == 2  # header + the smoke preset's one epoch
+    record = json.loads((out / "grid.json").read_text())
+    assert record["engine"] == "ray" and sorted(c["seed"] for c in record["cells"]) == [0, 1]
+    assert all(c["stages"][-1]["stage"] == "distractors" for c in record["cells"])
+    assert (out / "fig2.png").exists()
