@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from control.claims import claims_markdown, judge_claims
 from control.experiments import VARIANTS, ExperimentError, run_name, stage_dir
 from control.grid import Cell, run_cells
 from data.io import save_torch, write_bytes, write_json, write_text
@@ -157,7 +158,7 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
             put(ev / "eval.json", f"eval/{name}/seed{s}/eval.json")
             if s == seeds[0]:  # one video per variant
                 put(ev / "episode000_real.gif", f"eval/{name}/seed{s}/episode000_real.gif")
-    for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv"):
+    for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv", "claims.md", "claims.json"):
         put(root / "paper" / name, name)
     return written
 
@@ -218,6 +219,10 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         for name in ("table1.md", "table1.json"):
             write_bytes(out / name, (ev / name).read_bytes())
     figure2(preset, root, seeds, out, tag)
+    claims = judge_claims(root, seeds, tag)
+    write_json(out / "claims.json", claims)
+    write_text(out / "claims.md", claims_markdown(claims))
     log(f"\nTable 1: {out / 'table1.md'}\nFig. 2: {out / 'fig2.png'} (curves: {out / 'fig2_curves.csv'})\n"
+        f"claims of the paper, judged: {out / 'claims.md'}\n"
         f"videos: {root / 'eval'}/<variant>/seed<k>/episode000_real.gif")
     return out

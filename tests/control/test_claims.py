@@ -1,0 +1,79 @@
+"""The claims table: the two-sample test over seeds, the verdict rules, and judging from a runs folder."""
+
+import json
+
+import numpy as np
+import pytest
+
+from control import claims
+from control.claims import Claim, judge_claims, verdict, welch
+
+
+def test_welch_matches_scipys_unequal_variance_t_test():
+    from scipy import stats
+
+    a, b = np.array([0.70, 0.74, 0.79]), np.array([0.50, 0.58, 0.61])
+    t = welch(a, b, 300, 300)
+    ref = stats.ttest_ind(a, b, equal_var=False, alternative="greater")
+    assert t["diff"] == pytest.approx(a.mean() - b.mean())
+    assert t["p_greater"] == pytest.approx(ref.pvalue)
+    lo, hi = t["ci"]
+    assert lo < t["diff"] < hi and (hi - lo) / 2 == pytest.approx(stats.t.ppf(0.975, t["df"]) * t["se"])
+
+
+def test_seeds_that_agree_keep_the_episodes_sampling_error():
+    t = welch(np.array([0.8, 0.8]), np.array([0.7, 0.7]), 200, 200)
+    assert t["se"] == pytest.approx(np.sqrt(0.8 * 0.2 / 200 + 0.7 * 0.3 / 200))
+    assert t["ci"][0] > 0 and t["ci"][1] < 0.2
+    with pytest.raises(ValueError, match=">= 2 seeds"):
+        welch(np.array([0.8]), np.array([0.7, 0.6]), 100, 200)
+
+
+@pytest.mark.parametrize("kind,ci,expected", [
+    ("greater", [0.01, 0.2], "supported"), ("greater", [-0.1, 0.04], "not supported"),
+    ("greater", [-0.05, 0.12], "inconclusive"), ("no-gain", [-0.1, 0.04], "supported"),
+    ("no-gain", [0.01, 0.2], "not supported"), ("no-gain", [-0.05, 0.12], "inconclusive")])
+def test_verdict_rules(kind, ci, expected):
+    assert verdict(kind, ci, margin=0.05) == expected
+
+
+def _eval(root, run, seed, rate, episodes=100):
+    path = root / "eval" / run / f"seed{seed}" / "eval.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"results": {"real": {"summary": {"success_rate": rate, "episodes": episodes}}}}))
+
+
+def _first_stage(root, variant, seed, rates, episodes=100):
+    run = root / "rl" / variant / f"seed{seed}" / "static-nodistr"
+    run.mkdir(parents=True)
+    (run / "progress.csv").write_text("epoch,eval_success_rate\n" + "".join(f"{i + 1},{r}\n" for i, r in enumerate(rates)))
+    (run / "config.json").write_text(json.dumps({"loop": {"eval_episodes": episodes}}))
+
+
+def test_claims_are_judged_from_the_runs_and_missing_runs_are_named(tmp_path):
+    for seed, (hi, lo) in enumerate([(0.72, 0.50), (0.75, 0.55), (0.70, 0.52)]):
+        _eval(tmp_path, "cam-active-abstr", seed, hi)
+        _eval(tmp_path, "cam-static", seed, lo)
+        _eval(tmp_path, "cam-active-abstr-vis", seed, hi - 0.04)
+        _first_stage(tmp_path, "cam-static", seed, [0.2, 0.9])
+        _first_stage(tmp_path, "cam-static-absolute", seed, [0.1, 0.92 - 0.01 * seed])
+    _eval(tmp_path, "cam-random", 0, 0.4)  # one seed only
+    rows = {r["text"]: r for r in judge_claims(tmp_path, [0, 1, 2])}
+    assert rows[claims.CLAIMS[0].text]["verdict"] == "supported"  # active 72 vs static 52
+    assert rows[claims.CLAIMS[2].text]["verdict"] == "not measured"
+    assert rows[claims.CLAIMS[2].text]["missing"] == ["cam-random"]
+    vis = rows["the visibility reward does not help"]
+    assert vis["kind"] == "no-gain" and vis["verdict"] == "supported" and vis["ci"][1] < 0.05
+    absolute = rows["object-centric hand input beats absolute"]  # 0.90 vs 0.91: no advantage
+    assert absolute["per_seed"]["cam-static"] == [0.9, 0.9, 0.9] and absolute["verdict"] == "not supported"
+    table = claims.claims_markdown(list(rows.values()))
+    assert "**supported**" in table and "runs missing (cam-random, cam-active-abstr)" not in table
+    assert "runs missing (cam-random)" in table
+
+
+def test_a_claim_of_an_unknown_kind_is_refused(tmp_path):
+    for seed in (0, 1):
+        _eval(tmp_path, "a", seed, 0.5)
+        _eval(tmp_path, "b", seed, 0.4)
+    with pytest.raises(ValueError, match="kind must be"):
+        judge_claims(tmp_path, [0, 1], claims=(Claim("x", "a", "b", kind="maybe"),))
