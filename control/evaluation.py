@@ -96,6 +96,7 @@ def run_episode(env, agent, seed: int, recorder: RecordingDetector, video: list 
                 video_scale: int = EvalConfig.video_scale) -> dict:
     """One deterministic episode; ``video`` (a list) receives its frames (policy view x ``video_scale``)."""
     obs, info = env.reset(seed=seed)
+    start_visible = float(info["visible_fraction"])
     agent.rng = np.random.default_rng(seed)  # cam-random's executed camera moves: the same per episode
     base = env.unwrapped
     det_steps, vis, est_err, first_det = [], [], [], None
@@ -122,10 +123,15 @@ def run_episode(env, agent, seed: int, recorder: RecordingDetector, video: list 
             video.append(_frame(base, obs, recorder.last, cam_path, length, info, success, video_scale))
         if term or trunc:
             break
+    path = np.asarray(cam_path)[:, :2]
     return {"seed": seed, "success": success, "return": ret, "length": length,
             "detection_rate": float(np.mean(det_steps)), "visible_fraction": float(np.mean(vis)),
             "first_detection_step": first_det, "estimate_error_m": float(np.mean(est_err)),
-            "final_distance_m": float(np.linalg.norm(info["cube_xy"] - obs["desired_goal"]))}
+            "final_distance_m": float(np.linalg.norm(info["cube_xy"] - obs["desired_goal"])),
+            # where the eye went: the cube's visible fraction at the start, the camera's net and total xy moves
+            "start_visible_fraction": start_visible,
+            "camera_displacement_m": float(np.linalg.norm(path[-1] - path[0])),
+            "camera_travel_m": float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())}
 
 
 def summarize(episodes: list[dict]) -> dict:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import functools
 import io
+import json
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
@@ -123,6 +124,68 @@ def figure2(preset: str, root: Path, seeds: list[int], out_dir: Path, tag: str =
     return rows
 
 
+#: occlusion at the start of an episode (1 - the cube's visible fraction), the eye figure's bins
+EYE_BINS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+
+
+def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]:
+    """Where the learned eye goes, at a glance: for every evaluated run under ``eval_root`` (<root>/eval), the
+    camera's net move (cm) and the success against the occlusion at the episode's start, binned (EYE_BINS),
+    over all its seeds' ``mode``-detector episodes; <out_dir>/eye_behaviour.png and .csv. Runs evaluated
+    before the eye record existed are left out. Returns the csv's rows."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    eval_root = Path(eval_root)
+    rows = []
+    for run_dir in sorted(p for p in eval_root.iterdir() if p.is_dir()) if eval_root.exists() else []:
+        episodes = []
+        for path in sorted(run_dir.glob("seed*/eval.json")):
+            episodes += json.loads(path.read_text())["results"].get(mode, {}).get("episodes", [])
+        episodes = [e for e in episodes if "camera_displacement_m" in e]
+        if not episodes:
+            continue
+        occ = 1 - np.array([e["start_visible_fraction"] for e in episodes])
+        moved = 100 * np.array([e["camera_displacement_m"] for e in episodes])
+        success = np.array([e["success"] for e in episodes], float)
+        which = np.clip(np.digitize(occ, EYE_BINS[1:-1], right=True), 0, len(EYE_BINS) - 2)
+        for b in range(len(EYE_BINS) - 1):
+            m = which == b
+            if m.any():
+                rows.append({"run": run_dir.name, "occlusion_lo": EYE_BINS[b], "occlusion_hi": EYE_BINS[b + 1],
+                             "episodes": int(m.sum()), "camera_moved_cm": round(float(moved[m].mean()), 2),
+                             "success": round(float(success[m].mean()), 3)})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for run in dict.fromkeys(r["run"] for r in rows):
+        rs = [r for r in rows if r["run"] == run]
+        x = [(r["occlusion_lo"] + r["occlusion_hi"]) / 2 for r in rs]
+        n = sum(r["episodes"] for r in rs)
+        axes[0].plot(x, [r["camera_moved_cm"] for r in rs], "o-", label=f"{run} ({n} episodes)")
+        axes[1].plot(x, [r["success"] for r in rs], "o-", label=run)
+    for ax, ylabel in zip(axes, ("camera's net move in the episode (cm)", "success rate")):
+        ax.set_xlabel("occlusion of the cube at the start (1 - visible fraction)")
+        ax.set_ylabel(ylabel)
+        ax.set_xlim(0, 1)
+        ax.grid(alpha=0.3)
+    axes[1].set_ylim(-0.02, 1.02)
+    if rows:
+        axes[0].legend(fontsize=8)
+    fig.suptitle(f"Where the eye goes: distractor scenes, {mode} detector, episodes binned by the start's occlusion")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes(Path(out_dir) / "eye_behaviour.png", buf.getvalue())
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=["run", "occlusion_lo", "occlusion_hi", "episodes", "camera_moved_cm", "success"])
+    w.writeheader()
+    w.writerows(rows)
+    write_text(Path(out_dir) / "eye_behaviour.csv", text.getvalue())
+    return rows
+
+
 def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path, tag: str = "") -> list[Path]:
     """Copy what is worth keeping in the repository to ``dest``: per stage progress.csv and config.json,
     each run's final policy (weights and normaliser, no optimiser state: loads with `load_policy`), the
@@ -158,7 +221,8 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
             put(ev / "eval.json", f"eval/{name}/seed{s}/eval.json")
             if s == seeds[0]:  # one video per variant
                 put(ev / "episode000_real.gif", f"eval/{name}/seed{s}/episode000_real.gif")
-    for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv", "claims.md", "claims.json"):
+    for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv", "claims.md", "claims.json",
+                 "eye_behaviour.png", "eye_behaviour.csv"):
         put(root / "paper" / name, name)
     return written
 
@@ -218,11 +282,13 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         log(report(ev))
         for name in ("table1.md", "table1.json"):
             write_bytes(out / name, (ev / name).read_bytes())
+        eye_figure(ev, out)
     figure2(preset, root, seeds, out, tag)
     claims = judge_claims(root, seeds, tag)
     write_json(out / "claims.json", claims)
     write_text(out / "claims.md", claims_markdown(claims))
     log(f"\nTable 1: {out / 'table1.md'}\nFig. 2: {out / 'fig2.png'} (curves: {out / 'fig2_curves.csv'})\n"
         f"claims of the paper, judged: {out / 'claims.md'}\n"
+        + (f"where the eye goes: {out / 'eye_behaviour.png'}\n" if evaluate else "") +
         f"videos: {root / 'eval'}/<variant>/seed<k>/episode000_real.gif")
     return out

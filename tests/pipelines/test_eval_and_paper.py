@@ -35,6 +35,20 @@ def test_same_seed_gives_the_same_episode_and_the_video_has_a_frame_per_step(tmp
     assert len(frames) == a["length"] + 1
     assert frames[0].shape == (256, 256 + 4 + 341, 3)
     assert 0 <= a["detection_rate"] <= 1 and a["length"] <= 20
+    assert 0 <= a["start_visible_fraction"] <= 1
+    assert a["camera_displacement_m"] == 0 and a["camera_travel_m"] == 0  # cam-static: the eye never moves
+
+
+def test_the_eye_record_measures_the_cameras_moves(tmp_path):
+    """A random camera moves: its net move is at most its travel, which is at most 20 steps of the largest move."""
+    ck = _checkpoint(tmp_path, "cam-random")
+    recorder = ev.RecordingDetector(ev.SimulatedDetector())
+    env = gym.make(ev.EVAL_ENV_ID, detector=recorder)
+    agent, _ = experiments.load_policy(ck, env)
+    e = ev.run_episode(env, agent, 20_003, recorder)
+    w = env.unwrapped.config.world
+    assert 0 < e["camera_displacement_m"] <= e["camera_travel_m"] + 1e-9
+    assert e["camera_displacement_m"] <= w.camera_max_travel_m * np.sqrt(2) + 1e-6
 
 
 def test_a_policy_for_another_observation_size_is_refused(tmp_path):
@@ -195,3 +209,27 @@ def test_an_exported_policy_loads_through_load_policy_and_acts_as_the_checkpoint
     first_wave, rec = load_policy(REPO / "results/cpu/rl/cam-static/seed0/policy.pt", env)
     assert first_wave.cfg.image_merge == "after_first" and rec["variant"] == "cam-static"
     assert np.all(np.abs(first_wave.act(*args, explore=False)) <= 1)
+
+
+def test_eye_figure_bins_the_cameras_move_by_the_occlusion_at_the_start(tmp_path):
+    import json
+
+    def episode(v0, moved, success):
+        return {"start_visible_fraction": v0, "camera_displacement_m": moved, "camera_travel_m": moved,
+                "success": success}
+
+    runs = {"cam-active-abstr": [episode(0.05, 0.10, True), episode(0.15, 0.06, False), episode(0.95, 0.0, True)],
+            "cam-static": [episode(0.1, 0.0, False), episode(0.9, 0.0, True)]}
+    for run, episodes in runs.items():
+        path = tmp_path / "eval" / run / "seed0" / "eval.json"
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps({"results": {"real": {"episodes": episodes}}}))
+    old = tmp_path / "eval" / "cam-random" / "seed0" / "eval.json"  # evaluated before the eye record
+    old.parent.mkdir(parents=True)
+    old.write_text(json.dumps({"results": {"real": {"episodes": [{"success": True}]}}}))
+    rows = paper.eye_figure(tmp_path / "eval", tmp_path / "out")
+    got = {(r["run"], r["occlusion_lo"]): (r["episodes"], r["camera_moved_cm"], r["success"]) for r in rows}
+    assert got == {("cam-active-abstr", 0.8): (2, 8.0, 0.5), ("cam-active-abstr", 0.0): (1, 0.0, 1.0),
+                   ("cam-static", 0.8): (1, 0.0, 0.0), ("cam-static", 0.0): (1, 0.0, 1.0)}
+    assert (tmp_path / "out" / "eye_behaviour.png").stat().st_size > 0
+    assert (tmp_path / "out" / "eye_behaviour.csv").read_text().splitlines()[0].startswith("run,occlusion_lo")
