@@ -22,8 +22,8 @@ from data.io import replace_atomically, repo_relative, run_info, write_bytes, wr
 from perception.coco_data import CocoCubeDataset
 from perception.devices import resolve_device
 from perception.detector_train import (
-    VISIBILITY_BINS, TrainConfig, calibrate, coco_ap, fit, iterations_per_epoch, latest_checkpoint,
-    per_image_outcomes, predict, rate_by_visibility,
+    VISIBILITY_BINS, TrainConfig, calibrate, coco_ap, detection_by_size, fit, iterations_per_epoch, latest_checkpoint,
+    per_image_outcomes, predict, rate_by_visibility, threshold_sweep,
 )
 from perception.frcnn import (
     DetectorModelConfig, WeightsError, build_model, detectron2_model_config, is_detectron2_file, load_pretrained,
@@ -299,6 +299,8 @@ def evaluate_and_calibrate(model, model_cfg: DetectorModelConfig, val: CocoCubeD
         "calibration": {"p_v": params.detection_probability.v, "p": params.detection_probability.y,
                         "sigma_v": params.box_sigma_px.v, "sigma_px": params.box_sigma_px.y},
     }
+    result["threshold_sweep"] = threshold_sweep(coco_val, preds, lift_plane_z)
+    result["detection_by_size_v_at_least_0.9"] = detection_by_size(coco_val, outcomes)
     plot_detection_rate(table, params, out / "detection_rate_vs_v.png")
     plot_predictions(val, preds, coco_val, threshold, out / "predictions.png")
     return result

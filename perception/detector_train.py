@@ -406,6 +406,55 @@ def per_image_outcomes(coco_gt_dict: dict, predictions: list[dict], score_thresh
     return out
 
 
+#: score thresholds of the validation sweep (metrics.json "threshold_sweep")
+SWEEP_THRESHOLDS = (0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98)
+
+
+def threshold_sweep(coco_gt_dict: dict, predictions: list[dict], lift_plane_z: float,
+                    thresholds: tuple[float, ...] = SWEEP_THRESHOLDS) -> list[dict]:
+    """What each score threshold would hand the loop, on the val images: the detection rate with the cube in
+    view (all, and v >= 0.3), the rate of wrong fires there (top box misses the cube), the rate of fires with
+    the cube out of view, the median lifting error of the detections, and the precision of all fires. In the
+    loop a detection replaces the cube estimate and a miss keeps the last one: wrong fires move the estimate
+    away from the cube, misses only leave it stale."""
+    images = {im["id"]: im for im in coco_gt_dict["images"]}
+    out_of_view = [p for p in predictions if images[p["image_id"]].get("amodal_bbox") is None]
+    rows = []
+    for t in thresholds:
+        outcomes = per_image_outcomes(coco_gt_dict, predictions, t, lift_plane_z)
+        det = [o for o in outcomes if o["detected"]]
+        wrong = sum(o["fired"] and not o["detected"] for o in outcomes)
+        fires_out = sum(len(p["scores"]) > 0 and p["scores"][0] >= t for p in out_of_view)
+        v03 = [o for o in outcomes if o["visible_fraction"] >= 0.3]
+        lifts = [o["lift_error_m"] for o in det if o["lift_error_m"] is not None]
+        fires = len(det) + wrong + fires_out
+        rows.append({
+            "threshold": t, "in_view": len(outcomes), "out_of_view": len(out_of_view),
+            "detection_rate": len(det) / len(outcomes) if outcomes else None,
+            "detection_rate_v_at_least_0.3": sum(o["detected"] for o in v03) / len(v03) if v03 else None,
+            "wrong_fire_rate": wrong / len(outcomes) if outcomes else None,
+            "fire_out_of_view_rate": fires_out / len(out_of_view) if out_of_view else None,
+            "precision": len(det) / fires if fires else None,
+            "lift_error_m_median": float(np.median(lifts)) if lifts else None,
+        })
+    return rows
+
+
+def detection_by_size(coco_gt_dict: dict, outcomes: list[dict], min_visible: float = 0.9,
+                      edges: tuple[float, ...] = (0, 25, 50, 100, 200, float("inf"))) -> list[dict]:
+    """Detection rate of the (nearly) fully visible cubes (v >= ``min_visible``) by their amodal box area in
+    pixels: where the dataset's negative rule (no annotation below ``min_amodal_area_px``) teaches the
+    detector to ignore small cubes that are in plain view."""
+    images = {im["id"]: im for im in coco_gt_dict["images"]}
+    area = {o["image_id"]: float(np.prod(images[o["image_id"]]["amodal_bbox"][2:])) for o in outcomes}
+    rows = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = [o for o in outcomes if o["visible_fraction"] >= min_visible and lo <= area[o["image_id"]] < hi]
+        rows.append({"area_px_low": lo, "area_px_high": hi if np.isfinite(hi) else None, "n": len(sel),
+                     "detection_rate": sum(o["detected"] for o in sel) / len(sel) if sel else None})
+    return rows
+
+
 def rate_by_visibility(outcomes: list[dict], edges=tuple(np.round(np.linspace(0, 1, 11), 2))) -> list[dict]:
     rows = []
     for lo, hi in zip(edges[:-1], edges[1:]):

@@ -38,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=None, help="default: the preset's (smoke 3, cpu/paper 100)")
     p.add_argument("--videos", type=int, default=None)
     p.add_argument("--tag", default="", help="evaluate the runs made with `make rl ARGS='--tag TAG'`")
+    p.add_argument("--out", type=Path, default=None,
+                   help="evaluations and table here (default artifacts/<preset>/eval; e.g. one folder per --score-threshold)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                    help="where the real detector and the policies compute (auto: CUDA when torch sees a GPU)")
@@ -46,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(args.threads)
     root = artifacts_dir(args.preset)
-    out_root = root / "eval"
+    out_root = args.out or root / "eval"
     try:
         cfg = EVAL_PRESETS[args.preset]
         cfg = replace(cfg, **{k: v for k, v in (("episodes", args.episodes), ("videos", args.videos),

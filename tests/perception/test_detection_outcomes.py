@@ -95,3 +95,38 @@ def test_the_iou_match_threshold_decides_what_is_a_detection():
     assert per_image_outcomes(coco, preds, 0.5, PLANE_Z, iou_match=0.6)[0]["detected"]
     o = per_image_outcomes(coco, preds, 0.5, PLANE_Z, iou_match=0.7)[0]
     assert o["fired"] and not o["detected"]
+
+
+def test_threshold_sweep_counts_detections_wrong_fires_and_fires_out_of_view():
+    from perception.detector_train import threshold_sweep
+
+    shift = lambda dx: (GT + [dx, 0, dx, 0]).tolist()
+    coco = {"images": [_image(1, 0.9), _image(2, 0.2), _image(3, 0.5), _image(4, in_view=False),
+                       _image(5, in_view=False)], "annotations": []}
+    preds = [_pred(1, [GT.tolist()], [0.99]),  # right, high score
+             _pred(2, [GT.tolist()], [0.6]),  # right, low score, barely visible
+             _pred(3, [shift(6.0)], [0.8]),  # wrong box
+             _pred(4, [GT.tolist()], [0.97]),  # a fire with the cube out of view
+             _pred(5, [], [])]
+    rows = {r["threshold"]: r for r in threshold_sweep(coco, preds, PLANE_Z, thresholds=(0.5, 0.9, 0.98))}
+    assert rows[0.5]["detection_rate"] == pytest.approx(2 / 3) and rows[0.5]["wrong_fire_rate"] == pytest.approx(1 / 3)
+    assert rows[0.5]["detection_rate_v_at_least_0.3"] == pytest.approx(1 / 2)
+    assert rows[0.5]["fire_out_of_view_rate"] == pytest.approx(1 / 2) and rows[0.5]["precision"] == pytest.approx(2 / 4)
+    assert rows[0.9]["detection_rate"] == pytest.approx(1 / 3) and rows[0.9]["wrong_fire_rate"] == 0
+    assert rows[0.9]["precision"] == pytest.approx(1 / 2)  # the out-of-view fire at 0.97 remains
+    assert rows[0.98]["precision"] == 1.0 and rows[0.98]["fire_out_of_view_rate"] == 0
+    assert rows[0.98]["lift_error_m_median"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_detection_by_size_bins_the_fully_visible_cubes_by_amodal_area():
+    from perception.detector_train import detection_by_size
+
+    small = {**_image(2, 1.0), "amodal_bbox": [30.0, 30.0, 5.0, 6.0]}  # 30 px
+    coco = {"images": [_image(1, 1.0), small, _image(3, 0.5)], "annotations": []}  # image 1: 10 x 10 = 100 px
+    outcomes = [{"image_id": 1, "visible_fraction": 1.0, "detected": True},
+                {"image_id": 2, "visible_fraction": 1.0, "detected": False},
+                {"image_id": 3, "visible_fraction": 0.5, "detected": False}]  # below min_visible: left out
+    rows = {r["area_px_low"]: r for r in detection_by_size(coco, outcomes, min_visible=0.9)}
+    assert (rows[25]["n"], rows[25]["detection_rate"]) == (1, 0.0)
+    assert (rows[100]["n"], rows[100]["detection_rate"]) == (1, 1.0)
+    assert rows[0]["n"] == 0 and rows[0]["detection_rate"] is None and rows[200]["area_px_high"] is None
