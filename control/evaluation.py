@@ -229,8 +229,10 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
         s = results[mode]["summary"]
         log(f"  {mode:10s} success {s['success_rate']:.2f} +- {s['success_se']:.2f}  detection rate "
             f"{s['detection_rate']:.2f}  estimate error {100 * s['estimate_error_m']:.1f} cm  ({s['wall_s']:.0f} s)")
+    trained_with = record.get("sim_detector") or {"choice": "paper", "file": None}  # runs before the option: paper
     return {"policy": {"checkpoint": repo_relative(checkpoint), "variant": record["variant"], "seed": record["seed"],
-                       "epoch": record["epoch"], "env_steps": record["env_steps"], "wall_s": record["wall_s"]},
+                       "epoch": record["epoch"], "env_steps": record["env_steps"], "wall_s": record["wall_s"],
+                       "trained_with_sim_detector": {k: trained_with.get(k) for k in ("choice", "file")}},
             "results": results}
 
 
@@ -240,14 +242,16 @@ def aggregate(evals: list[dict]) -> dict:
     rows: dict[str, dict] = {}
     for e in evals:
         v = e["policy"].get("run", e["policy"]["variant"])
-        row = rows.setdefault(v, {"seeds": [], "env_steps": []})
+        row = rows.setdefault(v, {"seeds": [], "env_steps": [], "trained_with": []})
         row["seeds"].append(e["policy"]["seed"])
         row["env_steps"].append(e["policy"]["env_steps"])
+        row["trained_with"].append(e["policy"].get("trained_with_sim_detector", {"choice": "paper"})["choice"])
         for mode, r in e["results"].items():
             row.setdefault(mode, []).append(r["summary"]["success_rate"])
     out = {}
     for v, row in rows.items():
-        out[v] = {"seeds": row["seeds"], "env_steps_last_stage": row["env_steps"]}
+        out[v] = {"seeds": row["seeds"], "env_steps_last_stage": row["env_steps"],
+                  "trained_with_sim_detector": sorted(set(row["trained_with"]))}
         for mode in DETECTOR_MODES:
             if mode in row:
                 x = np.array(row[mode])

@@ -72,6 +72,11 @@ def test_table_is_mean_and_standard_error_over_seeds():
     md = ev.table_markdown(agg, 100)
     assert "| static | 2 | 60.0 ± 10.0 | 80.0 ± 10.0 | - | 55.8 ± 6.6 |" in md
     assert "| random camera | 1 | 40.0 | 40.0 | - | 55.7 ± 5.7 |" in md
+    assert s["trained_with_sim_detector"] == ["paper"]  # evaluations from before the record: the paper's p(v)
+    calibrated = _eval("cam-static", 2, 0.6, 0.6)
+    calibrated["policy"]["trained_with_sim_detector"] = {"choice": "calibrated", "file": "x/calibration.json"}
+    agg = ev.aggregate([_eval("cam-static", 0, 0.5, 0.7), calibrated])
+    assert agg["cam-static"]["trained_with_sim_detector"] == ["calibrated", "paper"]
 
 
 def _progress(path, steps, success):
@@ -183,6 +188,7 @@ def test_real_detector_evaluation_gives_identical_episode_records_on_two_runs(tm
     assert len(first) == 2 and [e["seed"] for e in first] == [20_000, 20_001]
     assert all(e["detection_rate"] == 1.0 for e in first)  # the detector's hit path ran on every step
     assert first == second
+    assert runs[0]["policy"]["trained_with_sim_detector"] == {"choice": "paper", "file": None}
 
 
 def test_an_exported_policy_loads_through_load_policy_and_acts_as_the_checkpoint(tmp_path, monkeypatch):
