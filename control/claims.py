@@ -141,8 +141,8 @@ def claims_markdown(rows: list[dict]) -> str:
     for r in rows:
         ab = f"`{r['a']}` / `{r['b']}`"
         if r["verdict"] == "not measured":
-            lines.append(f"| {r['text']} | {r['measure']} | {ab}: runs missing ({', '.join(r['missing'])}) | - | - | "
-                         f"not measured |")
+            short = ", ".join(f"{v}: {len(r['per_seed'][v])}" for v in r["missing"])
+            lines.append(f"| {r['text']} | {r['measure']} | {ab}: fewer than 2 seeds ({short}) | - | - | not measured |")
             continue
         n = f"{len(r['per_seed'][r['a']])} / {len(r['per_seed'][r['b']])}"
         lines.append(f"| {r['text']} | {r['measure']} | {ab}: {100 * r['mean_a']:.1f} / {100 * r['mean_b']:.1f} ({n}) | "

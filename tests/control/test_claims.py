@@ -67,8 +67,7 @@ def test_claims_are_judged_from_the_runs_and_missing_runs_are_named(tmp_path):
     absolute = rows["object-centric hand input beats absolute"]  # 0.90 vs 0.91: no advantage
     assert absolute["per_seed"]["cam-static"] == [0.9, 0.9, 0.9] and absolute["verdict"] == "not supported"
     table = claims.claims_markdown(list(rows.values()))
-    assert "**supported**" in table and "runs missing (cam-random, cam-active-abstr)" not in table
-    assert "runs missing (cam-random)" in table
+    assert "**supported**" in table and "fewer than 2 seeds (cam-random: 1)" in table
 
 
 def test_a_claim_of_an_unknown_kind_is_refused(tmp_path):
