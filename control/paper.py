@@ -169,6 +169,7 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
         ax.set_ylabel(ylabel)
         ax.set_xlim(0, 1)
         ax.grid(alpha=0.3)
+    axes[0].set_ylim(bottom=0)
     axes[1].set_ylim(-0.02, 1.02)
     if rows:
         axes[0].legend(fontsize=8)
