@@ -273,9 +273,6 @@ def load_policy(checkpoint: Path, env, device: str = "cpu") -> tuple[DDPGAgent, 
     return agent, {**ck["config"], "epoch": ck["epoch"], "env_steps": ck["env_steps"], "wall_s": ck["wall_s"]}
 
 
-SIM_DETECTOR_CHOICES = ("auto", "paper", "calibrated")
-
-
 def sim_detector_params(choice: str, root: Path) -> tuple[SimulatedDetectorParams, dict]:
     """The simulated detector's parameters for ``choice`` ('paper', 'calibrated', 'auto' or a JSON path; see
     RLPreset.sim_detector) and the record config.json keeps of it (choice, file, params). ``root``: the
@@ -291,7 +288,9 @@ def sim_detector_params(choice: str, root: Path) -> tuple[SimulatedDetectorParam
             raise FileNotFoundError(
                 f"--sim-detector {choice}: no calibration at {path}; run `make detector` first (it writes "
                 f"{calib}), name a calibration JSON, or train with --sim-detector paper")
-        params, source = SimulatedDetectorParams.from_json(path), str(path)
+        from data.io import repo_relative
+
+        params, source = SimulatedDetectorParams.from_json(path), repo_relative(path)
     return params, {"choice": "paper" if source is None else ("calibrated" if choice == "calibrated" else "file"),
                     "file": source, "params": asdict(params)}
 
