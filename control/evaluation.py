@@ -205,7 +205,7 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
     """``progress(total, desc, unit=)``: a bar factory (the pipelines pass pipelines.common.progress); None:
     no bar, the per-detector summary line only. ``device``: where the policy acts."""
 
-    from control.experiments import load_policy
+    from control.experiments import load_policy, recorded_sim_detector
 
     results = {}
     for mode, det in detectors.items():
@@ -229,7 +229,7 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
         s = results[mode]["summary"]
         log(f"  {mode:10s} success {s['success_rate']:.2f} +- {s['success_se']:.2f}  detection rate "
             f"{s['detection_rate']:.2f}  estimate error {100 * s['estimate_error_m']:.1f} cm  ({s['wall_s']:.0f} s)")
-    trained_with = record.get("sim_detector") or {"choice": "paper", "file": None}  # runs before the option: paper
+    trained_with = recorded_sim_detector(record)
     return {"policy": {"checkpoint": repo_relative(checkpoint), "variant": record["variant"], "seed": record["seed"],
                        "epoch": record["epoch"], "env_steps": record["env_steps"], "wall_s": record["wall_s"],
                        "trained_with_sim_detector": {k: trained_with.get(k) for k in ("choice", "file")}},

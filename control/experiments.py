@@ -376,17 +376,20 @@ def read_stage_record(run_dir: Path) -> dict:
     return json.loads(path.read_text())
 
 
+def recorded_sim_detector(record: dict) -> dict:
+    """The ``sim_detector`` entry of a stage's record (config.json, a checkpoint's config); a record from
+    before the option means the paper's p(v), the only one there was."""
+    return record.get("sim_detector") or {"choice": "paper", "file": None, "params": asdict(SimulatedDetectorParams())}
+
+
 def _check_same_detector(run_dir: Path, det_record: dict) -> None:
-    """A stage that has a checkpoint continues only with the simulated detector it trained with (a record
-    from before the option means the paper's p(v), the only one there was)."""
+    """A stage that has a checkpoint continues only with the simulated detector it trained with."""
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").exists() or not any((run_dir / f).exists() for f in
                                                          ("checkpoint.pt", "checkpoint.prev.pt")):
         return
-    before = read_stage_record(run_dir).get("sim_detector") or {"choice": "paper",
-                                                                "params": asdict(SimulatedDetectorParams())}
-    if json.dumps(before["params"], sort_keys=True) != json.dumps(json.loads(json.dumps(det_record["params"])),
-                                                                  sort_keys=True):
+    before = recorded_sim_detector(read_stage_record(run_dir))
+    if json.dumps(before["params"], sort_keys=True) != json.dumps(det_record["params"], sort_keys=True):
         raise AgentConfigError(
             f"{run_dir} trained with the {before['choice']} simulated detector ({before.get('file') or 'paper p(v)'}); "
             f"continuing it with the {det_record['choice']} one ({det_record.get('file') or 'paper p(v)'}) would mix "
