@@ -50,14 +50,6 @@ class ChannelsLast(DDPGAgent):
         return t if t is None or t.dim() != 4 else t.contiguous(memory_format=torch.channels_last)
 
 
-def compile_encoders(agent: DDPGAgent) -> DDPGAgent:
-    """torch.compile (inductor) on the image encoders of the actor and its target, the CNN passes that
-    dominate a cpu-preset update (the critic is privileged: an MLP)."""
-    for net in (agent.actor, agent.actor_target):
-        net.encoder = torch.compile(net.encoder)
-    return agent
-
-
 def time_updates(agent: DDPGAgent, b: Batch, n: int) -> float:
     for _ in range(3):
         agent.update(b)
@@ -97,28 +89,31 @@ def profile_cpu_preset_update(updates: int) -> None:
 
 
 def compare_compiled(updates: int) -> None:
-    """An update at the cpu preset (cam-static, privileged critic), eager and with compiled encoders, on the
-    same batch, alternating twice; the first compiled updates (compilation) are not timed."""
+    """An update at the cpu preset (cam-static and cam-active-abstr, privileged critic), eager and with
+    ``DDPGConfig.compile_updates``, on the same batch, alternating twice; the first compiled updates
+    (compilation) are timed apart."""
     from control.experiments import PRESET_CONFIGS
 
     p = PRESET_CONFIGS["cpu"]
     b = batch(p.ddpg.batch_size, np.random.default_rng(0))
+    for arch in ("cam-static", "cam-active-abstr"):
+        def make(compiled: bool) -> DDPGAgent:
+            return DDPGAgent(replace(p.agent, architecture=arch), replace(p.ddpg, compile_updates=compiled),
+                             7, 2, 4, ObservationLayout(), (64, 64, 3), seed=0,
+                             privileged_layout=PRIV_LAYOUT, privileged_dim=20)
 
-    def make():
-        return DDPGAgent(replace(p.agent, architecture="cam-static"), p.ddpg, 7, 2, 4, ObservationLayout(),
-                         (64, 64, 3), seed=0, privileged_layout=PRIV_LAYOUT, privileged_dim=20)
-
-    eager, compiled = make(), compile_encoders(make())
-    t = time.perf_counter()
-    compiled.update(b)
-    print(f"compilation (first compiled update): {time.perf_counter() - t:.1f} s")
-    rates = {"eager": [], "compiled": []}
-    for _ in range(2):
-        rates["eager"].append(time_updates(eager, b, updates))
-        rates["compiled"].append(time_updates(compiled, b, updates))
-    e, c = max(rates["eager"]), max(rates["compiled"])
-    print(f"cpu preset update, cam-static, batch {p.ddpg.batch_size}: eager {1e3 / e:.1f} ms, "
-          f"compiled encoders {1e3 / c:.1f} ms (x{c / e:.2f}; best of 2 x {updates} updates each)")
+        eager, compiled = make(False), make(True)
+        t = time.perf_counter()
+        compiled.update(b)
+        compiled.update(b)
+        print(f"{arch}: compilation (first two compiled updates): {time.perf_counter() - t:.1f} s")
+        rates = {"eager": [], "compiled": []}
+        for _ in range(2):
+            rates["eager"].append(time_updates(eager, b, updates))
+            rates["compiled"].append(time_updates(compiled, b, updates))
+        e, c = max(rates["eager"]), max(rates["compiled"])
+        print(f"cpu preset update, {arch}, batch {p.ddpg.batch_size}: eager {1e3 / e:.1f} ms, "
+              f"compile_updates {1e3 / c:.1f} ms (x{c / e:.2f}; best of 2 x {updates} updates each)")
 
 
 def main() -> None:
@@ -127,7 +122,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--skip-training", action="store_true")
     p.add_argument("--compile", action="store_true",
-                   help="only time an update at the cpu preset (cam-static), eager vs torch.compile'd encoders, and exit")
+                   help="only time an update at the cpu preset (cam-static, cam-active-abstr), eager vs ddpg.compile_updates, and exit")
     p.add_argument("--profile", action="store_true",
                    help="only profile an update at the cpu preset (torch.profiler, operators by CPU time) and exit")
     args = p.parse_args()

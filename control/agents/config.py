@@ -160,6 +160,11 @@ class DDPGConfig:
     """The actor (and the targets) step once per ``policy_delay`` critic steps (1: every step, the paper; TD3: 2)."""
     n_step: int = 1
     """TD targets from n-step returns inside the episode, under the relabelled goal (1: one step, the paper)."""
+    compile_updates: bool = False
+    """torch.compile (inductor) the networks as the update calls them: same weights and the same
+    state dicts, the first updates of a process pay the compilation (~1 min on 2 cores, less with
+    inductor's cache), later ones run faster (benchmarks/rl_updates.py --compile). Acting (collection
+    workers, evaluation) stays eager and never compiles. Needs a C++ compiler (g++) on the CPU."""
 
     def __post_init__(self) -> None:
         if self.target_noise < 0 or self.target_noise_clip < 0 or self.policy_delay < 1 or self.n_step < 1:

@@ -94,6 +94,18 @@ class DDPGAgent:
         self.normalizer = Normalizer(in_dim, ddpg_cfg.norm_std_floor, ddpg_cfg.norm_clip)
         self.rng = np.random.default_rng(seed)
         self.updates = 0
+        self._compiled: dict[str, torch.nn.Module] = {}
+
+    def _in_update(self, name: str) -> torch.nn.Module:
+        """The network ``name`` ('actor', 'critic_target', ...) as the update calls it: compiled
+        (DDPGConfig.compile_updates; the wrapper shares the module's parameters and buffers, so state
+        dicts, soft updates and train/eval switches are the module's own) or the module itself."""
+        net = getattr(self, name)
+        if not self.ddpg.compile_updates:
+            return net
+        if name not in self._compiled:
+            self._compiled[name] = torch.compile(net)
+        return self._compiled[name]
 
     def _critic_parameters(self) -> list:
         return list(self.critic.parameters()) + (list(self.critic2.parameters()) if self.critic2 is not None else [])
@@ -216,12 +228,12 @@ class DDPGAgent:
         targets_train = self.cfg.batch_norm == "always_batch"
         self.actor_target.train(targets_train)
         self.critic_target.train(targets_train)
-        g, c = self.actor_target(next_vec, next_img)
+        g, c = self._in_update("actor_target")(next_vec, next_img)
         next_action = self._smooth(self._assemble(g, c, self._random_camera(len(reward))))
-        next_q = self.critic_target(c_next_vec, c_next_img, next_action)
+        next_q = self._in_update("critic_target")(c_next_vec, c_next_img, next_action)
         if self.critic2_target is not None:
             self.critic2_target.train(targets_train)
-            next_q = torch.minimum(next_q, self.critic2_target(c_next_vec, c_next_img, next_action))
+            next_q = torch.minimum(next_q, self._in_update("critic2_target")(c_next_vec, c_next_img, next_action))
         y = reward + (d.gamma * (1.0 - terminal) if discount is None else discount) * next_q
         return y.clamp(*d.target_clip) if d.target_clip is not None else y
 
@@ -247,11 +259,11 @@ class DDPGAgent:
                             self._tensor(batch.terminal), self._discount(batch))
         self.critic.train()
         embedding = self.critic.embed(c_img)
-        q = self.critic(c_vec, c_img, action, embedding=embedding)
+        q = self._in_update("critic")(c_vec, c_img, action, embedding=embedding)
         critic_loss = (q - y).pow(2).mean()
         if self.critic2 is not None:
             self.critic2.train()
-            critic_loss = critic_loss + (self.critic2(c_vec, c_img, action) - y).pow(2).mean()
+            critic_loss = critic_loss + (self._in_update("critic2")(c_vec, c_img, action) - y).pow(2).mean()
         step_actor = (self.updates + 1) % d.policy_delay == 0
         logged = [critic_loss, q.mean()]
         if step_actor:  # TD3's delayed steps run no actor pass at all (the actor's CNN is most of an update)
@@ -279,12 +291,12 @@ class DDPGAgent:
         """-Q(s, pi(s)) + action L2 on the pre-tanh outputs (+ the auxiliary loss on the actor's encoder)."""
         self.actor.train()
         actor_emb = self.actor.encoder(img) if (self.aux_head is not None and img is not None) else None
-        g, c = self.actor(vec, img, embedding=actor_emb)
+        g, c = self._in_update("actor")(vec, img, embedding=actor_emb)
         camera_fill = None
         if self.camera_policy is CameraPolicy.RANDOM and self.layout is not None:
             camera_fill = action[:, self.layout.camera_action[0] : self.layout.camera_action[1]]  # what was executed
         pi = self._assemble(g, c, camera_fill)
-        loss = -self.critic(c_vec, c_img, pi, embedding=self._actor_loss_embedding(critic_embedding)).mean() \
+        loss = -self._in_update("critic")(c_vec, c_img, pi, embedding=self._actor_loss_embedding(critic_embedding)).mean() \
             + self.ddpg.action_l2 * self._pretanh_l2(g, c)
         if actor_emb is not None:
             loss = loss + self.cfg.aux_weight * self._aux_loss(actor_emb, privileged)

@@ -279,3 +279,38 @@ def test_a_twin_critic_checkpoint_round_trips_and_a_single_critic_one_is_refused
     torch.testing.assert_close(again.td_targets(b), twin.td_targets(b))
     with pytest.raises(AgentConfigError, match="twin_critics"):
         _agent().load_state_dict(twin.state_dict())
+
+
+def test_acting_with_compile_updates_stays_eager():
+    """Collection workers and evaluation build their agents with the same config: acting must never
+    compile (each worker would pay the compilation)."""
+    agent = _agent(compile_updates=True)
+    b = _batch(8)
+    agent.act(b.obs, b.goal, b.image, explore=True)
+    agent.acting_copy().act(b.obs, b.goal, b.image, explore=False)
+    assert agent._compiled == {}
+
+
+@pytest.mark.slow
+def test_compiled_updates_match_eager_ones_and_keep_the_state_dict():
+    """compile_updates changes how an update runs, not what it computes: the same losses and weights
+    as eager updates from the same start, and state dicts that load into an eager agent."""
+    eager, compiled = _agent(), _agent(compile_updates=True)
+    for k in range(3):
+        b = _batch(32, seed=k)
+        le, lc = eager.update(b), compiled.update(b)
+        for key in le:
+            assert lc[key] == pytest.approx(le[key], rel=1e-3, abs=1e-5), key
+    assert set(compiled._compiled) >= {"actor", "actor_target", "critic", "critic_target"}
+    # the policies agree (not every weight: a conv bias before batch norm gets a gradient of rounding
+    # noise, which Adam scales to steps of the learning rate in either code path)
+    probe = _batch(16, seed=7)
+    np.testing.assert_allclose(compiled.act(probe.obs, probe.goal, probe.image, explore=False),
+                               eager.act(probe.obs, probe.goal, probe.image, explore=False), atol=2e-3)
+    s = compiled.state_dict()
+    assert s["actor"].keys() == eager.state_dict()["actor"].keys()
+    fresh = _agent()
+    fresh.load_state_dict(s)
+    b = _batch(8, seed=9)
+    np.testing.assert_allclose(fresh.act(b.obs, b.goal, b.image, explore=False),
+                               compiled.act(b.obs, b.goal, b.image, explore=False), rtol=1e-5, atol=1e-6)
