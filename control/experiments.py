@@ -115,7 +115,8 @@ PRESET_CONFIGS = {
     ),
     # The best this 2-core machine does (see README for what it reaches).
     "cpu": RLPreset(
-        agent=CPU_AGENT, ddpg=CPU_DDPG, her=HERConfig(strategy="future", k=4, capacity_transitions=100_000),
+        # compile_updates: the same updates ~1.3x faster on 2 cores (README, "the learner"); smoke stays eager
+        agent=CPU_AGENT, ddpg=replace(CPU_DDPG, compile_updates=True), her=HERConfig(strategy="future", k=4, capacity_transitions=100_000),
         loop=LoopConfig(epochs=12, cycles_per_epoch=10, episodes_per_cycle=20, updates_per_cycle=40, n_envs=2,
                         eval_episodes=100),
         state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=256),

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import shutil
 
 import numpy as np
 import torch
@@ -45,6 +46,10 @@ class DDPGAgent:
                           "privileged_layout": privileged_layout, "privileged_dim": privileged_dim}
         """What builds a copy of this agent (`acting_copy`; collection workers)."""
         self.device = resolve_device(device)
+        if ddpg_cfg.compile_updates and self.device.type == "cpu" and not any(map(shutil.which, ("g++", "c++"))):
+            raise AgentConfigError("ddpg.compile_updates=true needs a C++ compiler for torch.compile on the CPU, "
+                                   "and none is on PATH: install one (Debian: apt-get install g++) or pass "
+                                   "--set ddpg.compile_updates=false (the same learning, ~1.3x slower updates)")
         self.cfg, self.ddpg, self.layout = agent_cfg, ddpg_cfg, layout
         self.privileged_layout = privileged_layout if agent_cfg.critic == "privileged" else None
         self.spec = ARCHITECTURES[agent_cfg.architecture]

@@ -314,3 +314,10 @@ def test_compiled_updates_match_eager_ones_and_keep_the_state_dict():
     b = _batch(8, seed=9)
     np.testing.assert_allclose(fresh.act(b.obs, b.goal, b.image, explore=False),
                                compiled.act(b.obs, b.goal, b.image, explore=False), rtol=1e-5, atol=1e-6)
+
+
+def test_compile_updates_without_a_cpp_compiler_is_refused_with_the_fix(monkeypatch):
+    monkeypatch.setattr("shutil.which", lambda name: None)
+    with pytest.raises(AgentConfigError, match="apt-get install g\\+\\+.*compile_updates=false"):
+        _agent(compile_updates=True)
+    _agent()  # eager agents need no compiler
