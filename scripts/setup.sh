@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up this project on a fresh Debian 12 machine (run by `make setup`):
-#   1. Debian packages for headless rendering (EGL via Mesa; OSMesa as fallback) if missing
+#   1. Debian packages for headless rendering (EGL via Mesa; OSMesa as fallback) and g++ (torch.compile) if missing
 #   2. .venv with torch/torchvision and the project with its test extras
 #   3. a self-test that renders one frame
 # Every package is installed at the exact version pinned in constraints.txt (refresh it with `make lock`).
@@ -16,23 +16,25 @@ VENV=${VENV:-.venv}
 TORCH_SPEC=${TORCH_SPEC:-"torch==2.14.1 torchvision==0.29.1"}
 CONSTRAINTS=${CONSTRAINTS-constraints.txt}
 GL_PACKAGES="libegl1 libegl-mesa0 libopengl0 libgl1-mesa-dri libosmesa6"
+# g++: torch.compile of the cpu preset's updates (ddpg.compile_updates) builds C++ kernels
+SYSTEM_PACKAGES="$GL_PACKAGES g++"
 
 say() { printf '[setup] %s\n' "$*"; }
 
 # --- 1. Debian packages -------------------------------------------------------------
 if command -v dpkg-query >/dev/null 2>&1; then
   missing=()
-  for pkg in $GL_PACKAGES; do
+  for pkg in $SYSTEM_PACKAGES; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
   done
   if [ ${#missing[@]} -gt 0 ]; then
     if [ "$(id -u)" -eq 0 ]; then
-      say "installing Debian packages for headless rendering: ${missing[*]}"
+      say "installing Debian packages (headless rendering, C++ compiler): ${missing[*]}"
       export DEBIAN_FRONTEND=noninteractive
       apt-get update -qq
       apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
     elif command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then
-      say "installing Debian packages for headless rendering (sudo): ${missing[*]}"
+      say "installing Debian packages (headless rendering, C++ compiler; sudo): ${missing[*]}"
       sudo apt-get update -qq
       sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
     else
@@ -41,7 +43,7 @@ if command -v dpkg-query >/dev/null 2>&1; then
       say "continuing: the self-test below tells whether rendering works without them"
     fi
   else
-    say "Debian packages for headless rendering present"
+    say "Debian packages for headless rendering and the C++ compiler present"
   fi
 else
   say "not a Debian system: install EGL (libEGL + Mesa) or OSMesa yourself if the self-test fails"
