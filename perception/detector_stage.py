@@ -84,14 +84,15 @@ def _warn_to_stderr(line: str) -> None:
 
 
 def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None = None, weights: Path | None = None,
-                            torchvision_coco: bool = False, epochs: int | None = None,
+                            torchvision_coco: bool = False, epochs: int | None = None, input_scale: int | None = None,
                             checkpoint_every_s: float | None = None, score_threshold: float | None = None,
                             warn: Callable[[str], None] | None = _warn_to_stderr) -> DetectorPreset:
     """The preset ``preset`` (a key of DETECTOR_PRESETS) changed by a command line's overrides, as `make
     detector` trains it: ``seed`` into the training config; ``backbone``; init weights (``weights``, a local
     torchvision .pth or detectron2 .pkl, or ``torchvision_coco``) make the model pretrained with torchvision's
     1024-wide box head (and a .pkl the detectron2 stem and pixel normalisation), none make it train from
-    scratch with no heads-only epochs; ``epochs``, ``checkpoint_every_s``, ``score_threshold``. The paper
+    scratch with no heads-only epochs; ``input_scale`` (the 64 px image is resized to 64 * input_scale px inside
+    the network; the anchors scale with it); ``epochs``, ``checkpoint_every_s``, ``score_threshold``. The paper
     preset without init weights trains from scratch: one line to ``warn``. Raises DetectorSettingError
     naming the flag and value (an unknown preset or backbone, epochs < 1, a negative or NaN interval)."""
     if preset not in DETECTOR_PRESETS:
@@ -104,6 +105,11 @@ def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None 
             model_cfg = replace(model_cfg, backbone=backbone)
         except ValueError as e:
             raise DetectorSettingError(f"--backbone: {e}") from None
+    if input_scale is not None:
+        try:
+            model_cfg = replace(model_cfg, input_scale=input_scale)
+        except ValueError as e:
+            raise DetectorSettingError(f"--input-scale {input_scale}: {e}") from None
     pretrained = bool(weights or torchvision_coco)
     if pretrained:
         # torchvision's 1024-wide box head, so a COCO detection file fills it too

@@ -73,8 +73,9 @@ class DetectorModelConfig:
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONES:
             raise ValueError(f"unknown backbone {self.backbone!r}; choose one of {BACKBONES}")
-        if self.input_scale < 1:
-            raise ValueError("input_scale must be >= 1")
+        if not isinstance(self.input_scale, int) or self.input_scale < 1:
+            raise ValueError(f"input_scale must be an integer >= 1 (64 px x input_scale inside the network), "
+                             f"got {self.input_scale!r}")
         if self.num_classes < 2:
             raise ValueError("num_classes counts the background: need >= 2")
 

@@ -29,6 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dataset", type=Path, default=None, help="dataset folder (default artifacts/<preset>/dataset)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default artifacts/<preset>/detector)")
     p.add_argument("--backbone", default=None, help="override the preset's backbone")
+    p.add_argument("--input-scale", type=int, default=None,
+                   help="override the preset's internal image scale: 64 px x N inside the network (cpu preset: 2)")
     p.add_argument("--weights", type=Path, default=None,
                    help="local init weights: torchvision .pth (COCO detection or ImageNet) or detectron2 .pkl")
     p.add_argument("--torchvision-coco", action="store_true",
@@ -44,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     return detector_stage(args.preset, seed=args.seed, dataset_root=args.dataset, out=args.out, threads=args.threads,
                           weights=args.weights, torchvision_coco=args.torchvision_coco, backbone=args.backbone,
-                          epochs=args.epochs, checkpoint_every_s=args.checkpoint_every_s,
+                          input_scale=args.input_scale, epochs=args.epochs, checkpoint_every_s=args.checkpoint_every_s,
                           score_threshold=args.score_threshold, eval_only=args.eval_only,
                           device=args.device)
 

@@ -29,6 +29,13 @@ def test_defaults_are_the_preset_with_the_seed():
                                    warn=None).train.epochs == 5
 
 
+def test_input_scale_override_changes_the_internal_size_and_nothing_else():
+    base = DETECTOR_PRESETS["cpu"].model
+    cfg = resolve_detector_preset("cpu", input_scale=1, warn=None)
+    assert cfg.model.internal_size_px == 64 and base.internal_size_px == 128
+    assert replace(cfg.model, input_scale=base.input_scale) == base
+
+
 def test_init_weights_make_the_model_pretrained(tmp_path):
     pth = resolve_detector_preset("cpu", weights=tmp_path / "w.pth", warn=None)
     assert pth.model.pretrained and pth.model.box_head_dim == 1024 and not pth.model.stride_in_1x1
@@ -51,6 +58,7 @@ def test_the_paper_preset_without_weights_trains_from_scratch_and_says_so():
 @pytest.mark.parametrize("overrides, names", [
     ({"backbone": "resnet9000"}, ("--backbone", "resnet9000", "choose one of")),
     ({"epochs": 0}, ("--epochs 0", "epochs and batch_size must be >= 1")),
+    ({"input_scale": 0}, ("--input-scale 0", "integer >= 1")),
     ({"checkpoint_every_s": -5.0}, ("--checkpoint-every-s -5.0", "checkpoint_every_s must be >= 0")),
     ({"checkpoint_every_s": float("nan")}, ("--checkpoint-every-s nan", "checkpoint_every_s must be >= 0")),
 ])
