@@ -187,12 +187,37 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
     return rows
 
 
-def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path, tag: str = "") -> list[Path]:
-    """Copy what is worth keeping in the repository to ``dest``: per stage progress.csv and config.json,
-    each run's final policy (weights and normaliser, no optimiser state: loads with `load_policy`), the
-    evaluations, Table 1, Fig. 2 and the first episode video of each run."""
+def export_policy(checkpoint: Path, dest: Path) -> Path:
+    """The policy of a `make rl` stage checkpoint as ``dest`` (policy.pt): weights and normalisers, no
+    optimiser state and no RNG streams; loads with `control.experiments.load_policy`."""
     from control.agents.train import load_checkpoint
 
+    ck = load_checkpoint(Path(checkpoint))
+    ck["agent"] = {k: val for k, val in ck["agent"].items() if not k.endswith("_opt")}
+    for key in ("rng", "agent_rng", "torch_rng", "replay_index"):
+        ck.pop(key, None)
+    save_torch(Path(dest), ck)
+    return Path(dest)
+
+
+def export_stage(stage: Path, dest: Path, policy: bool = True) -> list[Path]:
+    """One stage's small results into ``dest``: its progress.csv and config.json and, with ``policy``, its
+    checkpoint as policy.pt (`export_policy`). Returns the files written (what exists of them)."""
+    stage, dest = Path(stage), Path(dest)
+    written = []
+    for name in ("progress.csv", "config.json"):
+        if (stage / name).exists():
+            write_bytes(dest / name, (stage / name).read_bytes())
+            written.append(dest / name)
+    if policy and (stage / "checkpoint.pt").exists():
+        written.append(export_policy(stage / "checkpoint.pt", dest / "policy.pt"))
+    return written
+
+
+def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path, tag: str = "") -> list[Path]:
+    """Copy what is worth keeping in the repository to ``dest``: per stage progress.csv and config.json,
+    each run's final policy (`export_policy`), the evaluations, Table 1, Fig. 2 and the first episode
+    video of each run."""
     root, dest = Path(root), Path(dest)
     written = []
 
@@ -207,17 +232,10 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
             run = f"rl/{name}/seed{s}"
             stages = VARIANTS[v][1]
             for stage in stages:
-                d = stage_dir(root, v, s, stage.name, tag)
-                put(d / "progress.csv", f"{run}/{stage.name}/progress.csv")
-                put(d / "config.json", f"{run}/{stage.name}/config.json")
+                written += export_stage(stage_dir(root, v, s, stage.name, tag), dest / run / stage.name, policy=False)
             last = stage_dir(root, v, s, stages[-1].name, tag) / "checkpoint.pt"
             if last.exists():
-                ck = load_checkpoint(last)
-                ck["agent"] = {k: val for k, val in ck["agent"].items() if not k.endswith("_opt")}
-                for key in ("rng", "agent_rng", "torch_rng", "replay_index"):
-                    ck.pop(key, None)
-                save_torch(dest / run / "policy.pt", ck)
-                written.append(dest / run / "policy.pt")
+                written.append(export_policy(last, dest / run / "policy.pt"))
             ev = root / "eval" / name / f"seed{s}"
             put(ev / "eval.json", f"eval/{name}/seed{s}/eval.json")
             if s == seeds[0]:  # one video per variant

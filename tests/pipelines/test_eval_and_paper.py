@@ -9,7 +9,7 @@ from control import evaluation as ev
 from control import experiments
 from control import paper
 from control.agents import AgentConfigError
-from pipelines import rl
+from pipelines import export_run, rl
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -212,9 +212,20 @@ def test_an_exported_policy_loads_through_load_policy_and_acts_as_the_checkpoint
     original, _ = load_policy(experiments.stage_dir(tmp_path / "smoke", "cam-static", 0, "distractors") / "checkpoint.pt", env)
     assert record["variant"] == "cam-static"
     np.testing.assert_array_equal(exported.act(*args, explore=False), original.act(*args, explore=False))
+    # one stage on its own (`python -m pipelines.export_run STAGE DEST`): the same three files, the same policy
+    stage = experiments.stage_dir(tmp_path / "smoke", "cam-static", 0, "distractors")
+    assert export_run.main([str(stage), str(tmp_path / "one")]) == 0
+    assert sorted(p.name for p in (tmp_path / "one").iterdir()) == ["config.json", "policy.pt", "progress.csv"]
+    alone, _ = load_policy(tmp_path / "one" / "policy.pt", env)
+    np.testing.assert_array_equal(alone.act(*args, explore=False), original.act(*args, explore=False))
     first_wave, rec = load_policy(REPO / "results/cpu/rl/cam-static/seed0/policy.pt", env)
     assert first_wave.cfg.image_merge == "after_first" and rec["variant"] == "cam-static"
     assert np.all(np.abs(first_wave.act(*args, explore=False)) <= 1)
+
+
+def test_export_run_refuses_a_folder_that_is_no_stage_and_says_what_to_give(tmp_path, capsys):
+    assert export_run.main([str(tmp_path), str(tmp_path / "out")]) == 2
+    assert "no progress.csv" in capsys.readouterr().err and not (tmp_path / "out").exists()
 
 
 def test_eye_figure_bins_the_cameras_move_by_the_occlusion_at_the_start(tmp_path):
