@@ -2,6 +2,7 @@
 
     python -m pipelines.pipeline --preset cpu [--variant cam-active-abstr] [--seed 0]   # `make pipeline`
     python -m pipelines.pipeline --preset smoke --check                                  # `make smoke`
+    python -m pipelines.pipeline --preset cpu --sim-detector calibrated   # train with the fitted detector
 
 Every stage resumes or skips what is done, so rerunning after an interruption continues. ``--check``
 then verifies that each stage's products exist and are well-formed (CI runs it on the smoke preset).
@@ -174,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", action="store_true", help="verify every stage's products at the end")
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                    help="where the detector, the updates and the evaluation compute (auto: CUDA when torch sees a GPU)")
+    p.add_argument("--sim-detector", default=None, metavar="paper|calibrated|auto|FILE",
+                   help="the simulated detector in training (default: the preset's; see `make rl`): 'auto' or "
+                        "'calibrated' train with the one fitted to this pipeline's detector")
     args = p.parse_args(argv)
     from perception.detector_stage import DETECTOR_PRESETS
 
@@ -201,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(2)  # the evaluation's (eval-real-detector --threads); training sets its own
     try:
         run_paper(args.preset, artifacts_dir(args.preset), [args.variant], [args.seed], progress=progress,
-                  device=args.device, engine="local")
+                  device=args.device, sim_detector=args.sim_detector, engine="local")
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

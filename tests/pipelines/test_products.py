@@ -97,6 +97,14 @@ def test_check_passes_on_the_products_the_stages_write(artifacts, capsys):
         assert str(artifacts / rel) in checked
 
 
+def test_the_pipeline_trains_with_the_simulated_detector_it_is_given(artifacts, monkeypatch):
+    seen = []
+    monkeypatch.setattr(pipeline, "run_paper", lambda *a, **k: seen.append(k.get("sim_detector")) or artifacts / "paper")
+    argv = ["--preset", PRESET, "--variant", VARIANT, "--seed", str(SEED)]
+    assert pipeline.main(argv) == 0 and pipeline.main(argv + ["--sim-detector", "calibrated"]) == 0
+    assert seen == [None, "calibrated"]  # None: the preset's own choice
+
+
 def _rl_checkpoint(root, stage="distractors"):
     return stage_dir(root, VARIANT, SEED, stage) / "checkpoint.pt"
 
