@@ -54,20 +54,23 @@ def _one_line(e: BaseException) -> str:
 
 def run_cells(cells: Sequence[Cell], train_cell: Callable[[str, int], object], *, engine: str = "ray",
               num_cpus: int | None = None, cpus_per_cell: float = 2, gpus_per_cell: float = 0, retries: int = 2,
-              log: Callable[[str], None] = print) -> dict[Cell, dict]:
+              log: Callable[[str], None] = print,
+              on_done: Callable[[Cell, dict], None] | None = None) -> dict[Cell, dict]:
     """Train every cell with ``train_cell(variant, seed)``; returns {cell: {"result", "wall_s", "tries"}} of
-    the cells that finished, logging each as it lands. Raises GridError naming the cells that failed."""
+    the cells that finished, logging each as it lands and handing it to ``on_done(cell, entry)`` there and
+    then (in this process, whichever engine ran it: `control.paper.run_paper` exports the cell's results
+    with it, so a grid that is stopped keeps what finished). Raises GridError naming the cells that failed."""
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
     if retries < 0:
         raise ValueError(f"retries must be >= 0, got {retries}")
     cells = list(dict.fromkeys(cells))
     if engine == "local":
-        return _run_local(cells, train_cell, retries, log)
-    return _run_ray(cells, train_cell, num_cpus, cpus_per_cell, gpus_per_cell, retries, log)
+        return _run_local(cells, train_cell, retries, log, on_done)
+    return _run_ray(cells, train_cell, num_cpus, cpus_per_cell, gpus_per_cell, retries, log, on_done)
 
 
-def _run_local(cells, train_cell, retries, log) -> dict[Cell, dict]:
+def _run_local(cells, train_cell, retries, log, on_done=None) -> dict[Cell, dict]:
     done, failed = {}, {}
     for i, cell in enumerate(cells):
         t0 = time.time()
@@ -86,6 +89,8 @@ def _run_local(cells, train_cell, retries, log) -> dict[Cell, dict]:
             failed.pop(cell, None)
             done[cell] = {"result": result, "wall_s": round(time.time() - t0, 1), "tries": attempt}
             log(f"cell {cell} done in {done[cell]['wall_s'] / 60:.1f} min ({i + 1}/{len(cells)})")
+            if on_done is not None:
+                on_done(cell, done[cell])
             break
     if failed:
         raise GridError(failed, len(done))
@@ -116,7 +121,7 @@ def start_ray(num_cpus: int | None = None, log: Callable[[str], None] = print):
     return ray
 
 
-def _run_ray(cells, train_cell, num_cpus, cpus_per_cell, gpus_per_cell, retries, log) -> dict[Cell, dict]:
+def _run_ray(cells, train_cell, num_cpus, cpus_per_cell, gpus_per_cell, retries, log, on_done=None) -> dict[Cell, dict]:
     ray = start_ray(num_cpus, log)
     total = ray.cluster_resources().get("CPU", 0)
     if cpus_per_cell > total:
@@ -142,6 +147,8 @@ def _run_ray(cells, train_cell, num_cpus, cpus_per_cell, gpus_per_cell, retries,
                 continue
             done[cell] = {"result": result, "wall_s": round(wall, 1)}
             log(f"cell {cell} done in {wall / 60:.1f} min ({len(done) + len(failed)}/{len(cells)})")
+            if on_done is not None:
+                on_done(cell, done[cell])
     if failed:
         raise GridError(failed, len(done))
     return done

@@ -214,36 +214,59 @@ def export_stage(stage: Path, dest: Path, policy: bool = True) -> list[Path]:
     return written
 
 
+def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", video: bool = True) -> list[Path]:
+    """One (variant, seed) run's small results into ``dest``: per stage progress.csv and config.json, the final
+    policy (`export_policy`), its evaluation and, with ``video``, its first episode video (what exists)."""
+    root, dest = Path(root), Path(dest)
+    name = run_name(variant, tag)
+    run = dest / "rl" / name / f"seed{seed}"
+    stages = VARIANTS[variant][1]
+    written = []
+    for stage in stages:
+        written += export_stage(stage_dir(root, variant, seed, stage.name, tag), run / stage.name, policy=False)
+    last = stage_dir(root, variant, seed, stages[-1].name, tag) / "checkpoint.pt"
+    if last.exists():
+        written.append(export_policy(last, run / "policy.pt"))
+    ev = root / "eval" / name / f"seed{seed}"
+    for file in ("eval.json",) + (("episode000_real.gif",) if video else ()):
+        if (ev / file).exists():
+            write_bytes(dest / "eval" / name / f"seed{seed}" / file, (ev / file).read_bytes())
+            written.append(dest / "eval" / name / f"seed{seed}" / file)
+    return written
+
+
 def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path, tag: str = "") -> list[Path]:
-    """Copy what is worth keeping in the repository to ``dest``: per stage progress.csv and config.json,
-    each run's final policy (`export_policy`), the evaluations, Table 1, Fig. 2 and the first episode
-    video of each run."""
+    """Copy what is worth keeping in the repository to ``dest``: every run's `export_cell` (one episode
+    video per variant), Table 1, Fig. 2, the claims, the eye figure and the grid's cell times."""
     root, dest = Path(root), Path(dest)
     written = []
-
-    def put(src: Path, rel: str) -> None:
-        if src.exists():
-            write_bytes(dest / rel, src.read_bytes())
-            written.append(dest / rel)
-
     for v in variants:
         for s in seeds:
-            name = run_name(v, tag)
-            run = f"rl/{name}/seed{s}"
-            stages = VARIANTS[v][1]
-            for stage in stages:
-                written += export_stage(stage_dir(root, v, s, stage.name, tag), dest / run / stage.name, policy=False)
-            last = stage_dir(root, v, s, stages[-1].name, tag) / "checkpoint.pt"
-            if last.exists():
-                written.append(export_policy(last, dest / run / "policy.pt"))
-            ev = root / "eval" / name / f"seed{s}"
-            put(ev / "eval.json", f"eval/{name}/seed{s}/eval.json")
-            if s == seeds[0]:  # one video per variant
-                put(ev / "episode000_real.gif", f"eval/{name}/seed{s}/episode000_real.gif")
+            written += export_cell(root, v, s, dest, tag, video=s == seeds[0])
     for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv", "claims.md", "claims.json",
-                 "eye_behaviour.png", "eye_behaviour.csv"):
-        put(root / "paper" / name, name)
+                 "eye_behaviour.png", "eye_behaviour.csv", "grid.json"):
+        if (root / "paper" / name).exists():
+            write_bytes(dest / name, (root / "paper" / name).read_bytes())
+            written.append(dest / name)
     return written
+
+
+def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_cell: float) -> None:
+    """Add (or replace) one finished cell's times in ``grid_json``, so the record grows cell by cell and a
+    grid resumed in another run keeps the cells of the earlier ones. ``wall_s``: this run's time on the cell
+    (near 0 where its stages had finished before); ``stages_wall_s``: its stages' own clocks, which carry
+    over resumes, i.e. what the cell cost in all."""
+    grid_json = Path(grid_json)
+    record = json.loads(grid_json.read_text()) if grid_json.exists() else {"cells": []}
+    cells = [c for c in record.get("cells", []) if (c["variant"], c["seed"]) != (cell.variant, cell.seed)]
+    stages = entry["result"] if isinstance(entry["result"], list) else []
+    stages_wall = round(sum(float(st.get("wall_s", 0)) for st in stages if isinstance(st, dict)), 1)
+    cells.append({"variant": cell.variant, "seed": cell.seed, "wall_s": entry["wall_s"], "stages_wall_s": stages_wall,
+                  "engine": engine,
+                  "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                  "stages": entry["result"]})
+    record["cells"] = sorted(cells, key=lambda c: (c["variant"], c["seed"]))
+    write_json(grid_json, record)
 
 
 def train_cell(variant: str, seed: int, *, preset: str, root: Path, tag: str = "", device: str = "auto",
@@ -259,7 +282,7 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
               evaluate: bool = True, eval_cfg: EvalConfig | None = None, tag: str = "",
               log: Callable[[str], None] = print, progress: Callable | None = None, device: str = "auto",
               sim_detector: str | None = None, engine: str = "local", ray_cpus: int | None = None,
-              cpus_per_cell: float = 2, retries: int = 2) -> Path:
+              cpus_per_cell: float = 2, retries: int = 2, export: Path | None = None) -> Path:
     """Train every (variant, seed) at ``preset`` through its curriculum under ``root`` (finished stages are
     skipped, interrupted ones resume), evaluate those of Table 1 with the real detector (``eval_cfg``,
     default the preset's EVAL_PRESETS entry; evaluated policies are not evaluated again), copy Table 1
@@ -269,8 +292,9 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     the policies compute ('auto': CUDA when torch sees a GPU). ``sim_detector``: the simulated detector in
     training (None: the preset's; `control.experiments.sim_detector_params`). ``engine``: 'local' trains the
     cells one after the other here, 'ray' as Ray tasks of ``cpus_per_cell`` CPUs each (`control.grid`; a local
-    Ray of ``ray_cpus`` CPUs, or RAY_ADDRESS's cluster), each retried ``retries`` times; the cells' times go
-    to <root>/paper/grid.json. Raises control.grid.GridError naming the cells that failed (after the others
+    Ray of ``ray_cpus`` CPUs, or RAY_ADDRESS's cluster), each retried ``retries`` times; each cell's time goes
+    to <root>/paper/grid.json as it finishes (`record_cell`) and, with ``export``, its small results there and
+    then (`export_cell`: a grid that is stopped keeps in ``export`` what finished). Raises control.grid.GridError naming the cells that failed (after the others
     finished; nothing is evaluated then)."""
     from control.evaluation import EVAL_PRESETS, evaluate_runs, report
 
@@ -285,13 +309,15 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         cell_fn = functools.partial(train_cell, preset=preset, root=root, tag=tag, device=device,
                                     sim_detector=sim_detector, **({"log": log} if engine == "local" else {}))
         log(f"\n##### rl: {len(cells)} cells ({preset}, engine {engine})")
-        t0 = time.time()
-        done = run_cells(cells, cell_fn, engine=engine, num_cpus=ray_cpus, cpus_per_cell=cpus_per_cell,
-                         gpus_per_cell=1 if device == "cuda" else 0, retries=retries, log=log)
-        write_json(out / "grid.json", {
-            "engine": engine, "cpus_per_cell": cpus_per_cell, "wall_s": round(time.time() - t0, 1),
-            "cells": [{"variant": c.variant, "seed": c.seed, "wall_s": r["wall_s"], "stages": r["result"]}
-                      for c, r in done.items()]})
+
+        def landed(cell: Cell, entry: dict) -> None:
+            record_cell(out / "grid.json", cell, entry, engine, cpus_per_cell)
+            if export is not None:
+                export_cell(root, cell.variant, cell.seed, export, tag, video=False)
+                write_bytes(Path(export) / "grid.json", (out / "grid.json").read_bytes())
+
+        run_cells(cells, cell_fn, engine=engine, num_cpus=ray_cpus, cpus_per_cell=cpus_per_cell,
+                  gpus_per_cell=1 if device == "cuda" else 0, retries=retries, log=log, on_done=landed)
     if evaluate:
         in_table = [v for v in variants if v in TABLE1 or v in ("cam-active-abstr-scratch", "cam-active-abstr-randpre")]
         log(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")

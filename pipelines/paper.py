@@ -34,8 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-train", action="store_true", help="only evaluate and aggregate the runs that exist")
     p.add_argument("--no-eval", action="store_true", help="skip the real-detector evaluation")
     p.add_argument("--export", type=Path, default=None,
-                   help="then copy the small results (curves, configs, final policies, evaluations, table, figure, "
-                        "videos) to this folder, e.g. results/cpu")
+                   help="copy the small results (curves, configs, final policies, evaluations, table, figure, "
+                        "videos, grid.json) to this folder, e.g. results/cpu: each cell's as soon as it finishes "
+                        "training, the rest at the end")
     p.add_argument("--tag", default="", help="the runs of `make rl ARGS='--tag TAG'` (rl/<variant>+<tag>/)")
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                    help="where updates, the real detector and the policies compute (auto: CUDA when torch sees a GPU)")
@@ -56,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         run_paper(args.preset, root, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval, progress=progress,
                   tag=args.tag, device=args.device, sim_detector=args.sim_detector, engine=args.engine,
-                  ray_cpus=args.ray_cpus, cpus_per_cell=args.cpus_per_cell, retries=args.retries)
+                  ray_cpus=args.ray_cpus, cpus_per_cell=args.cpus_per_cell, retries=args.retries, export=args.export)
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

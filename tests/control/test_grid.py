@@ -44,6 +44,21 @@ def test_local_engine_without_retries_fails_a_cell_at_its_first_error(tmp_path):
     assert done[Cell("v", 1)]["result"] == {"variant": "v", "seed": 1}
 
 
+def test_each_finished_cell_is_handed_over_before_the_next_one_trains(tmp_path):
+    events = []
+
+    def train(variant, seed):
+        events.append(f"train {seed}")
+        if seed == 1:
+            raise ValueError("bad setting")
+        return seed
+
+    with pytest.raises(GridError):
+        run_cells([Cell("v", s) for s in (0, 1, 2)], train, engine="local", retries=0, log=lambda _: None,
+                  on_done=lambda cell, entry: events.append(f"done {cell.seed} -> {entry['result']}"))
+    assert events == ["train 0", "done 0 -> 0", "train 1", "train 2", "done 2 -> 2"]  # a failed cell is not handed over
+
+
 def test_bad_engine_or_retries_are_refused():
     with pytest.raises(ValueError, match="engine must be one of"):
         run_cells([Cell("v", 0)], lambda v, s: None, engine="slurm")
@@ -75,12 +90,13 @@ def test_the_smoke_grid_trains_through_a_local_2_cpu_ray(tmp_path, local_ray):
     from control.paper import run_paper
 
     out = run_paper("smoke", tmp_path, ["cam-static"], [0, 1], evaluate=False, engine="ray", cpus_per_cell=1,
-                    log=lambda _: None)
+                    log=lambda _: None, export=tmp_path / "export")
     for seed in (0, 1):
         for st in ("static-nodistr", "distractors"):
             rows = (tmp_path / f"rl/cam-static/seed{seed}/{st}/progress.csv").read_text().splitlines()
             assert len(rows) == 2  # header + the smoke preset's one epoch
     record = json.loads((out / "grid.json").read_text())
-    assert record["engine"] == "ray" and sorted(c["seed"] for c in record["cells"]) == [0, 1]
+    assert sorted(c["seed"] for c in record["cells"]) == [0, 1] and all(c["engine"] == "ray" for c in record["cells"])
+    assert all((tmp_path / f"export/rl/cam-static/seed{s}/policy.pt").exists() for s in (0, 1))
     assert all(c["stages"][-1]["stage"] == "distractors" for c in record["cells"])
     assert (out / "fig2.png").exists()

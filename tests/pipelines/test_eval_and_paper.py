@@ -1,4 +1,5 @@
 import csv
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -112,6 +113,35 @@ def test_a_tagged_run_is_drawn_and_exported_from_its_own_folders(tmp_path):
     exported = tmp_path / "out" / "rl" / "cam-static+t" / "seed0" / "distractors" / "progress.csv"
     assert exported in written and exported.read_text() == (
         tmp_path / "rl" / "cam-static+t" / "seed0" / "distractors" / "progress.csv").read_text()
+
+
+def test_a_grid_exports_each_cell_as_it_finishes_and_its_record_grows_across_runs(tmp_path, monkeypatch):
+    """`make paper --export DIR`: a cell's curves are in DIR before the next cell starts (a grid stopped
+    midway keeps what finished), and grid.json keeps the cells of an earlier run of the grid."""
+    root, export = tmp_path / "smoke", tmp_path / "export"
+    seen_before = {}
+
+    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, log=print):
+        seen_before[seed] = sorted(str(p.relative_to(export)) for p in export.rglob("progress.csv")) if export.exists() else []
+        out = []
+        for i, st in enumerate(experiments.VARIANTS[variant][1]):
+            _progress(experiments.stage_dir(root, variant, seed, st.name, tag), [100 * (i + 1)], [0.5])
+            (experiments.stage_dir(root, variant, seed, st.name, tag) / "config.json").write_text('{"loop": {"eval_episodes": 10}}')
+            out.append({"stage": st.name, "epochs": 1, "env_steps": 100, "wall_s": 60.0 + seed, "dir": "x"})
+        return out
+
+    monkeypatch.setattr(paper, "train_cell", fake_cell)
+    paper.run_paper("smoke", root, ["cam-static"], [0, 1], evaluate=False, engine="local", log=lambda _: None,
+                    export=export)
+    assert seen_before[0] == []
+    assert seen_before[1] == ["rl/cam-static/seed0/distractors/progress.csv", "rl/cam-static/seed0/static-nodistr/progress.csv"]
+    assert (export / "rl/cam-static/seed1/distractors/progress.csv").exists()
+    paper.run_paper("smoke", root, ["cam-static"], [2], evaluate=False, engine="local", log=lambda _: None)
+
+    record = json.loads((root / "paper" / "grid.json").read_text())
+    assert [(c["variant"], c["seed"]) for c in record["cells"]] == [("cam-static", 0), ("cam-static", 1), ("cam-static", 2)]
+    assert [c["stages_wall_s"] for c in record["cells"]] == [120.0, 122.0, 124.0]  # both stages' clocks
+    assert json.loads((export / "grid.json").read_text())["cells"][1]["seed"] == 1  # the export's copy, first run
 
 
 def test_run_folders_are_preset_root_rl_variant_tag_seed_stage(tmp_path):
