@@ -200,15 +200,20 @@ def export_policy(checkpoint: Path, dest: Path) -> Path:
     return Path(dest)
 
 
+def _copy(src: Path, dst: Path, written: list[Path]) -> None:
+    """``src`` to ``dst`` (atomically) where it exists, noted in ``written``."""
+    if src.exists():
+        write_bytes(dst, src.read_bytes())
+        written.append(dst)
+
+
 def export_stage(stage: Path, dest: Path, policy: bool = True) -> list[Path]:
     """One stage's small results into ``dest``: its progress.csv and config.json and, with ``policy``, its
     checkpoint as policy.pt (`export_policy`). Returns the files written (what exists of them)."""
     stage, dest = Path(stage), Path(dest)
-    written = []
+    written: list[Path] = []
     for name in ("progress.csv", "config.json"):
-        if (stage / name).exists():
-            write_bytes(dest / name, (stage / name).read_bytes())
-            written.append(dest / name)
+        _copy(stage / name, dest / name, written)
     if policy and (stage / "checkpoint.pt").exists():
         written.append(export_policy(stage / "checkpoint.pt", dest / "policy.pt"))
     return written
@@ -229,9 +234,7 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
         written.append(export_policy(last, run / "policy.pt"))
     ev = root / "eval" / name / f"seed{seed}"
     for file in ("eval.json",) + (("episode000_real.gif",) if video else ()):
-        if (ev / file).exists():
-            write_bytes(dest / "eval" / name / f"seed{seed}" / file, (ev / file).read_bytes())
-            written.append(dest / "eval" / name / f"seed{seed}" / file)
+        _copy(ev / file, dest / "eval" / name / f"seed{seed}" / file, written)
     return written
 
 
@@ -245,9 +248,7 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
             written += export_cell(root, v, s, dest, tag, video=s == seeds[0])
     for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv", "claims.md", "claims.json",
                  "eye_behaviour.png", "eye_behaviour.csv", "grid.json"):
-        if (root / "paper" / name).exists():
-            write_bytes(dest / name, (root / "paper" / name).read_bytes())
-            written.append(dest / name)
+        _copy(root / "paper" / name, dest / name, written)
     return written
 
 
@@ -259,11 +260,9 @@ def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_
     grid_json = Path(grid_json)
     record = json.loads(grid_json.read_text()) if grid_json.exists() else {"cells": []}
     cells = [c for c in record.get("cells", []) if (c["variant"], c["seed"]) != (cell.variant, cell.seed)]
-    stages = entry["result"] if isinstance(entry["result"], list) else []
-    stages_wall = round(sum(float(st.get("wall_s", 0)) for st in stages if isinstance(st, dict)), 1)
+    stages_wall = round(sum(st["wall_s"] for st in entry["result"]), 1)  # train_cell's stage summaries
     cells.append({"variant": cell.variant, "seed": cell.seed, "wall_s": entry["wall_s"], "stages_wall_s": stages_wall,
-                  "engine": engine,
-                  "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                  "engine": engine, "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
                   "stages": entry["result"]})
     record["cells"] = sorted(cells, key=lambda c: (c["variant"], c["seed"]))
     write_json(grid_json, record)
@@ -314,7 +313,7 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
             record_cell(out / "grid.json", cell, entry, engine, cpus_per_cell)
             if export is not None:
                 export_cell(root, cell.variant, cell.seed, export, tag, video=False)
-                write_bytes(Path(export) / "grid.json", (out / "grid.json").read_bytes())
+                _copy(out / "grid.json", Path(export) / "grid.json", [])
 
         run_cells(cells, cell_fn, engine=engine, num_cpus=ray_cpus, cpus_per_cell=cpus_per_cell,
                   gpus_per_cell=1 if device == "cuda" else 0, retries=retries, log=log, on_done=landed)
