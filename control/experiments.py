@@ -10,6 +10,7 @@ loading a trained policy for acting.
 
 from __future__ import annotations
 
+import csv
 import functools
 import json
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -364,9 +365,24 @@ def stage_dir(root: Path, variant: str, seed: int, stage: str, tag: str = "") ->
     return Path(root) / "rl" / run_name(variant, tag) / f"seed{seed}" / stage
 
 
+#: the policy of a finished stage whose folder holds no checkpoint: put back from an export of an earlier
+#: checkout (`control.paper.restore_cell`); such a stage counts as finished and cannot train further
+RESTORED_POLICY = "policy.pt"
+
+
+def restored_policy(run_dir: Path) -> Path | None:
+    """``run_dir``'s RESTORED_POLICY where the folder has no checkpoint of its own, else None."""
+    run_dir = Path(run_dir)
+    if any((run_dir / n).exists() for n in ("checkpoint.pt", "checkpoint.prev.pt")):
+        return None
+    return run_dir / RESTORED_POLICY if (run_dir / RESTORED_POLICY).exists() else None
+
+
 def last_stage_checkpoint(root: Path, variant: str, seed: int, tag: str = "") -> Path:
-    """The checkpoint of the last stage of ``variant``'s curriculum: the policy that evaluation takes."""
-    return stage_dir(root, variant, seed, VARIANTS[variant][1][-1].name, tag) / "checkpoint.pt"
+    """The checkpoint of the last stage of ``variant``'s curriculum: the policy that evaluation takes (its
+    restored policy where the stage was put back from an export, `restored_policy`)."""
+    run_dir = stage_dir(root, variant, seed, VARIANTS[variant][1][-1].name, tag)
+    return restored_policy(run_dir) or run_dir / "checkpoint.pt"
 
 
 def read_stage_record(run_dir: Path) -> dict:
@@ -384,10 +400,11 @@ def recorded_sim_detector(record: dict) -> dict:
 
 
 def _check_same_detector(run_dir: Path, det_record: dict) -> None:
-    """A stage that has a checkpoint continues only with the simulated detector it trained with."""
+    """A stage that has a checkpoint (or a restored policy) continues, or counts as finished, only with the
+    simulated detector it trained with."""
     run_dir = Path(run_dir)
-    if not (run_dir / "config.json").exists() or not any((run_dir / f).exists() for f in
-                                                         ("checkpoint.pt", "checkpoint.prev.pt")):
+    has_policy = restored_policy(run_dir) or any((run_dir / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt"))
+    if not (run_dir / "config.json").exists() or not has_policy:
         return
     before = recorded_sim_detector(read_stage_record(run_dir))
     if json.dumps(before["params"], sort_keys=True) != json.dumps(det_record["params"], sort_keys=True):
@@ -423,6 +440,20 @@ def cycle_progress():
     return update
 
 
+def _restored_summary(run_dir: Path, name: str) -> dict:
+    """The summary `train_curriculum` returns for a stage put back from an export: its progress.csv's last row."""
+    from data.io import repo_relative
+
+    path = Path(run_dir) / "progress.csv"
+    rows = list(csv.DictReader(path.open())) if path.exists() else []
+    if not rows:
+        raise ExperimentError(f"{run_dir} belongs to a run put back from an export but has no progress.csv rows; "
+                              f"delete the run's folder to train it again")
+    last = rows[-1]
+    return {"stage": name, "epochs": int(last["epoch"]), "env_steps": int(last["env_steps"]),
+            "wall_s": float(last["wall_s"]), "dir": repo_relative(run_dir), "restored": True}
+
+
 def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overrides: dict | None = None,
                      settings: Sequence[str] = (), tag: str = "", resume: Path | None = None,
                      stage: str | None = None, init: Path | None = None,
@@ -433,7 +464,8 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
     as `apply_settings`) through its curriculum, each stage in its folder under ``root`` (a preset's
     artifacts folder; `stage_dir`). A stage starts from the previous stage's checkpoint (weights +
     normaliser), or from ``init`` for the first; finished stages are skipped and an interrupted one resumes
-    from its last epoch. ``resume``: a stage folder to continue (its config.json names the stage; the
+    from its last epoch; a stage put back from an export (`restored_policy`) is finished, and so are the ones
+    before it. ``resume``: a stage folder to continue (its config.json names the stage; the
     stages before it are taken as done). ``stage``: train only this one. ``overrides``: LoopConfig fields
     (epochs, n_envs). ``progress``: called once per stage for the trainer's per-cycle callback. ``device``:
     where the updates run ('auto': CUDA when torch sees a GPU). ``sim_detector``: the simulated detector in
@@ -455,15 +487,23 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
     if stage and stage not in names:
         raise ExperimentError(f"variant {variant} has stages {names}, not {stage!r}")
     resume_stage = read_stage_record(resume)["stage"]["name"] if resume else None
+    # a stage put back from an export (restored_policy) finished in an earlier checkout, and so did the ones before it
+    restored_upto = max((i for i, st in enumerate(stages)
+                         if restored_policy(stage_dir(root, variant, seed, st.name, tag))), default=-1)
     previous: Path | None = init
     summary = []
     for i, st in enumerate(stages):
         run_dir = Path(resume) if st.name == resume_stage else stage_dir(root, variant, seed, st.name, tag)
         skip = (stage and st.name != stage) or (resume_stage and i < names.index(resume_stage))
         if skip:
-            previous = run_dir / "checkpoint.pt"
+            previous = restored_policy(run_dir) or run_dir / "checkpoint.pt"
             continue
         _check_same_detector(run_dir, det_record)
+        if i <= restored_upto:
+            summary.append(_restored_summary(run_dir, st.name))
+            log(f"stage {st.name} finished in an earlier checkout (put back from its export); skipping")
+            previous = restored_policy(run_dir)
+            continue
         trainer, record = build_stage(variant, st, preset_cfg, seed, run_dir, dict(overrides or {}), run_info(),
                                       device=device, detector=det_params)
         record["settings"], record["tag"], record["sim_detector"] = list(settings), tag, det_record

@@ -252,6 +252,38 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
     return written
 
 
+def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "") -> str | None:
+    """Put a cell that an earlier checkout trained and exported (`export_cell` into ``export``) back under
+    ``root``, so that the grid skips its training and evaluates its policy: each stage's progress.csv and
+    config.json into its folder, the final policy as the last stage's RESTORED_POLICY
+    (`control.experiments.restored_policy`). Only a finished cell is put back (every stage's last row at its
+    config's epochs) and only where ``root`` has no run of it. Returns why it was not put back, None where it was."""
+    from control.experiments import RESTORED_POLICY
+
+    name = run_name(variant, tag)
+    src = Path(export) / "rl" / name / f"seed{seed}"
+    stages = VARIANTS[variant][1]
+    dirs = [stage_dir(root, variant, seed, st.name, tag) for st in stages]
+    if any(d.exists() and any(d.iterdir()) for d in dirs):
+        return f"{dirs[0].parent} has a run of it"
+    if not (src / "policy.pt").exists():
+        return f"no final policy at {src / 'policy.pt'}"
+    for st in stages:
+        progress, config = src / st.name / "progress.csv", src / st.name / "config.json"
+        if not (progress.exists() and config.exists()):
+            return f"{src / st.name} lacks progress.csv or config.json"
+        rows = list(csv.DictReader(progress.open()))
+        epochs = json.loads(config.read_text())["loop"]["epochs"]
+        if not rows or int(rows[-1]["epoch"]) < epochs:
+            return f"stage {st.name} stopped at epoch {rows[-1]['epoch'] if rows else 0} of {epochs}"
+    written: list[Path] = []
+    for st, d in zip(stages, dirs):
+        for file in ("progress.csv", "config.json"):
+            _copy(src / st.name / file, d / file, written)
+    _copy(src / "policy.pt", dirs[-1] / RESTORED_POLICY, written)
+    return None
+
+
 def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_cell: float) -> None:
     """Add (or replace) one finished cell's times in ``grid_json``, so the record grows cell by cell and a
     grid resumed in another run keeps the cells of the earlier ones. ``wall_s``: this run's time on the cell
@@ -293,7 +325,9 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     cells one after the other here, 'ray' as Ray tasks of ``cpus_per_cell`` CPUs each (`control.grid`; a local
     Ray of ``ray_cpus`` CPUs, or RAY_ADDRESS's cluster), each retried ``retries`` times; each cell's time goes
     to <root>/paper/grid.json as it finishes (`record_cell`) and, with ``export``, its small results there and
-    then (`export_cell`: a grid that is stopped keeps in ``export`` what finished). Raises control.grid.GridError naming the cells that failed (after the others
+    then (`export_cell`: a grid that is stopped keeps in ``export`` what finished), and the finished cells
+    already in ``export`` are put back under ``root`` first and not trained again (`restore_cell`: a grid goes on
+    across checkouts that keep only ``export``). Raises control.grid.GridError naming the cells that failed (after the others
     finished; nothing is evaluated then)."""
     from control.evaluation import EVAL_PRESETS, evaluate_runs, report
 
@@ -308,6 +342,10 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         cell_fn = functools.partial(train_cell, preset=preset, root=root, tag=tag, device=device,
                                     sim_detector=sim_detector, **({"log": log} if engine == "local" else {}))
         log(f"\n##### rl: {len(cells)} cells ({preset}, engine {engine})")
+        if export is not None:  # cells an earlier checkout finished and exported are not trained again
+            for c in cells:
+                if restore_cell(export, root, c.variant, c.seed, tag) is None:
+                    log(f"{c.variant} seed {c.seed}: put back from {export} (trained before); not trained again")
 
         def landed(cell: Cell, entry: dict) -> None:
             record_cell(out / "grid.json", cell, entry, engine, cpus_per_cell)

@@ -280,3 +280,59 @@ def test_eye_figure_bins_the_cameras_move_by_the_occlusion_at_the_start(tmp_path
                    ("cam-static", 0.8): (1, 0.0, 0.0), ("cam-static", 0.0): (1, 0.0, 1.0)}
     assert (tmp_path / "out" / "eye_behaviour.png").stat().st_size > 0
     assert (tmp_path / "out" / "eye_behaviour.csv").read_text().splitlines()[0].startswith("run,occlusion_lo")
+
+
+def _exported_cell(export, variant, seed, epochs_done, epochs, policy=None):
+    """What `export_cell` leaves for a cell: per stage progress.csv and config.json, the final policy."""
+    run = export / "rl" / variant / f"seed{seed}"
+    for i, st in enumerate(experiments.VARIANTS[variant][1]):
+        (run / st.name).mkdir(parents=True)
+        with (run / st.name / "progress.csv").open("w") as f:
+            w = csv.writer(f)
+            w.writerow(["epoch", "env_steps", "wall_s", "eval_success_rate"])
+            w.writerows([e + 1, 100 * (e + 1), 30.0 * (e + 1) + i, 0.5] for e in range(epochs_done))
+        (run / st.name / "config.json").write_text(json.dumps({"loop": {"epochs": epochs, "eval_episodes": 10}}))
+    if policy is not None:
+        paper.export_policy(policy, run / "policy.pt")
+    return run
+
+
+def test_a_finished_cell_of_an_export_is_put_back_and_its_stages_are_not_trained_again(tmp_path, monkeypatch):
+    """A new checkout keeps only results/: `make paper --export results/...` puts the cells that finished
+    there back, `train_curriculum` skips their stages and evaluation takes the exported policy."""
+    root, export = tmp_path / "root", tmp_path / "export"
+    ck = _checkpoint(tmp_path)
+    _exported_cell(export, "cam-static", 0, 2, 2, policy=ck)
+    _exported_cell(export, "cam-static", 1, 1, 2, policy=ck)  # stopped after 1 of 2 epochs: train it again
+    assert paper.restore_cell(export, root, "cam-static", 0) is None
+    assert "stopped at epoch 1 of 2" in paper.restore_cell(export, root, "cam-static", 1)
+    assert "has a run of it" in paper.restore_cell(export, root, "cam-static", 0)  # root's run is never overwritten
+    assert not experiments.stage_dir(root, "cam-static", 1, "static-nodistr").exists()
+
+    def no_training(*a, **k):
+        raise AssertionError("a restored stage was built for training")
+
+    monkeypatch.setattr(experiments, "build_stage", no_training)
+    summary = experiments.train_curriculum("cam-static", "smoke", 0, root, progress=None, log=lambda _: None)
+    assert [(s["stage"], s["epochs"], s["env_steps"], s["wall_s"], s["restored"]) for s in summary] == [
+        ("static-nodistr", 2, 200, 60.0, True), ("distractors", 2, 200, 61.0, True)]
+    last = experiments.last_stage_checkpoint(root, "cam-static", 0)
+    assert last.name == experiments.RESTORED_POLICY and last.read_bytes() == (export / "rl/cam-static/seed0/policy.pt").read_bytes()
+    agent, record = experiments.load_policy(last, gym.make("control.envs:OccludedPush-v0"))
+    assert record["variant"] == "cam-static"
+    with pytest.raises(AssertionError, match="built for training"):  # an unfinished cell does train
+        experiments.train_curriculum("cam-static", "smoke", 1, root, progress=None, log=lambda _: None)
+
+
+def test_a_grid_puts_back_the_finished_cells_of_its_export_before_it_trains(tmp_path, monkeypatch):
+    root, export = tmp_path / "root", tmp_path / "export"
+    _exported_cell(export, "cam-static", 0, 1, 1, policy=_checkpoint(tmp_path))
+    put_back = {}
+
+    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, log=print):
+        put_back[seed] = experiments.restored_policy(experiments.stage_dir(root, variant, seed, "distractors")) is not None
+        return [{"stage": "distractors", "epochs": 1, "env_steps": 100, "wall_s": 1.0, "dir": "x"}]
+
+    monkeypatch.setattr(paper, "train_cell", fake_cell)
+    paper.run_paper("smoke", root, ["cam-static"], [0, 1], evaluate=False, engine="local", log=lambda _: None, export=export)
+    assert put_back == {0: True, 1: False}
