@@ -378,6 +378,15 @@ def restored_policy(run_dir: Path) -> Path | None:
     return run_dir / RESTORED_POLICY if (run_dir / RESTORED_POLICY).exists() else None
 
 
+def stage_finished(run_dir: Path) -> bool:
+    """Whether the stage folder's progress.csv reached the epochs its config.json asks for."""
+    run_dir = Path(run_dir)
+    if not ((run_dir / "progress.csv").exists() and (run_dir / "config.json").exists()):
+        return False
+    rows = list(csv.DictReader((run_dir / "progress.csv").open()))
+    return bool(rows) and int(rows[-1]["epoch"]) >= int(read_stage_record(run_dir)["loop"]["epochs"])
+
+
 def last_stage_checkpoint(root: Path, variant: str, seed: int, tag: str = "") -> Path:
     """The checkpoint of the last stage of ``variant``'s curriculum: the policy that evaluation takes (its
     restored policy where the stage was put back from an export, `restored_policy`)."""
@@ -459,7 +468,7 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
                      stage: str | None = None, init: Path | None = None,
                      progress: Callable[[], Callable | None] | None = cycle_progress,
                      log: Callable[[str], None] = print, device: str = "auto",
-                     sim_detector: str | None = None) -> list[dict]:
+                     sim_detector: str | None = None, on_stage: Callable[[dict], None] | None = None) -> list[dict]:
     """Train ``variant`` at ``preset`` (a key of PRESET_CONFIGS, changed by ``settings``, SECTION.FIELD=VALUE
     as `apply_settings`) through its curriculum, each stage in its folder under ``root`` (a preset's
     artifacts folder; `stage_dir`). A stage starts from the previous stage's checkpoint (weights +
@@ -470,7 +479,8 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
     (epochs, n_envs). ``progress``: called once per stage for the trainer's per-cycle callback. ``device``:
     where the updates run ('auto': CUDA when torch sees a GPU). ``sim_detector``: the simulated detector in
     the loop (None: the preset's; `sim_detector_params`); a stage resumes only with the one it started with.
-    Returns one summary per stage trained (stage, epochs, env_steps, wall_s, dir), which it also logs.
+    ``on_stage``: called with each stage's summary as soon as that stage has trained (`control.paper` exports
+    it then). Returns one summary per stage trained (stage, epochs, env_steps, wall_s, dir), which it also logs.
     Raises ExperimentError (unknown variant or stage), AgentConfigError (a bad setting or checkpoint),
     FileNotFoundError, NonFiniteLossError."""
     from data.io import repo_relative, run_info, write_json
@@ -519,6 +529,8 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
             trainer.train(progress=progress() if progress else None)
         summary.append({"stage": st.name, "epochs": trainer.epoch, "env_steps": trainer.env_steps,
                         "wall_s": round(trainer.wall_s, 1), "dir": repo_relative(run_dir)})
+        if on_stage is not None:
+            on_stage(summary[-1])
         previous = run_dir / "checkpoint.pt"
     log(json.dumps(summary, indent=1))
     return summary

@@ -221,21 +221,45 @@ def export_stage(stage: Path, dest: Path, policy: bool = True) -> list[Path]:
 
 def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", video: bool = True) -> list[Path]:
     """One (variant, seed) run's small results into ``dest``: per stage progress.csv and config.json, the final
-    policy (`export_policy`), its evaluation and, with ``video``, its first episode video (what exists)."""
+    policy (`export_policy`; where the last stage has not finished, the policy of the last finished stage in
+    that stage's folder instead, so that `restore_cell` can go on from it), its evaluation and, with ``video``,
+    its first episode video (what exists)."""
+    from control.experiments import RESTORED_POLICY, restored_policy
+
     root, dest = Path(root), Path(dest)
     name = run_name(variant, tag)
     run = dest / "rl" / name / f"seed{seed}"
     stages = VARIANTS[variant][1]
+    dirs = [stage_dir(root, variant, seed, st.name, tag) for st in stages]
     written = []
-    for stage in stages:
-        written += export_stage(stage_dir(root, variant, seed, stage.name, tag), run / stage.name, policy=False)
-    last = stage_dir(root, variant, seed, stages[-1].name, tag) / "checkpoint.pt"
-    if last.exists():
-        written.append(export_policy(last, run / "policy.pt"))
+    for st, d in zip(stages, dirs):
+        written += export_stage(d, run / st.name, policy=False)
+    done = _finished_prefix(dirs)
+    if done:
+        src = restored_policy(dirs[done - 1]) or dirs[done - 1] / "checkpoint.pt"
+        keep = run / "policy.pt" if done == len(stages) else run / stages[done - 1].name / "policy.pt"
+        if src.exists():
+            if src.name == RESTORED_POLICY:
+                _copy(src, keep, written)
+            else:
+                written.append(export_policy(src, keep))
+            for old in [run / "policy.pt"] + [run / st.name / "policy.pt" for st in stages]:
+                if old != keep and old.exists():
+                    old.unlink()  # one policy per cell: the final one, or the one to go on from
     ev = root / "eval" / name / f"seed{seed}"
     for file in ("eval.json",) + (("episode000_real.gif",) if video else ()):
         _copy(ev / file, dest / "eval" / name / f"seed{seed}" / file, written)
     return written
+
+
+def _finished_prefix(dirs: list[Path]) -> int:
+    """How many stages, from the first on, have finished (`control.experiments.stage_finished`)."""
+    from control.experiments import stage_finished
+
+    done = 0
+    while done < len(dirs) and stage_finished(dirs[done]):
+        done += 1
+    return done
 
 
 def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path, tag: str = "") -> list[Path]:
@@ -252,36 +276,30 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
     return written
 
 
-def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "") -> str | None:
-    """Put a cell that an earlier checkout trained and exported (`export_cell` into ``export``) back under
-    ``root``, so that the grid skips its training and evaluates its policy: each stage's progress.csv and
-    config.json into its folder, the final policy as the last stage's RESTORED_POLICY
-    (`control.experiments.restored_policy`). Only a finished cell is put back (every stage's last row at its
-    config's epochs) and only where ``root`` has no run of it. Returns why it was not put back, None where it was."""
+def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "") -> list[str]:
+    """Put what an earlier checkout trained of a cell and exported (`export_cell` into ``export``) back under
+    ``root``, so that the grid trains only what is missing: each finished stage's progress.csv and config.json
+    into its folder, and the policy to go on from (the final one, or the last finished stage's) as that stage's
+    RESTORED_POLICY (`control.experiments.restored_policy`); `train_curriculum` then skips those stages and the
+    next one starts from that policy. Nothing is put back where ``root`` has a run of the cell, or where the
+    export has no finished stage with its policy. Returns the stages put back."""
     from control.experiments import RESTORED_POLICY
 
-    name = run_name(variant, tag)
-    src = Path(export) / "rl" / name / f"seed{seed}"
+    src = Path(export) / "rl" / run_name(variant, tag) / f"seed{seed}"
     stages = VARIANTS[variant][1]
     dirs = [stage_dir(root, variant, seed, st.name, tag) for st in stages]
     if any(d.exists() and any(d.iterdir()) for d in dirs):
-        return f"{dirs[0].parent} has a run of it"
-    if not (src / "policy.pt").exists():
-        return f"no final policy at {src / 'policy.pt'}"
-    for st in stages:
-        progress, config = src / st.name / "progress.csv", src / st.name / "config.json"
-        if not (progress.exists() and config.exists()):
-            return f"{src / st.name} lacks progress.csv or config.json"
-        rows = list(csv.DictReader(progress.open()))
-        epochs = json.loads(config.read_text())["loop"]["epochs"]
-        if not rows or int(rows[-1]["epoch"]) < epochs:
-            return f"stage {st.name} stopped at epoch {rows[-1]['epoch'] if rows else 0} of {epochs}"
+        return []
+    done = _finished_prefix([src / st.name for st in stages])
+    policy = src / "policy.pt" if done == len(stages) else src / stages[done - 1].name / "policy.pt"
+    if not done or not policy.exists():
+        return []
     written: list[Path] = []
-    for st, d in zip(stages, dirs):
+    for st, d in zip(stages[:done], dirs):
         for file in ("progress.csv", "config.json"):
             _copy(src / st.name / file, d / file, written)
-    _copy(src / "policy.pt", dirs[-1] / RESTORED_POLICY, written)
-    return None
+    _copy(policy, dirs[done - 1] / RESTORED_POLICY, written)
+    return [st.name for st in stages[:done]]
 
 
 def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_cell: float) -> None:
@@ -301,12 +319,17 @@ def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_
 
 
 def train_cell(variant: str, seed: int, *, preset: str, root: Path, tag: str = "", device: str = "auto",
-               sim_detector: str | None = None, log: Callable[[str], None] = print) -> list[dict]:
-    """One cell of the grid: `control.experiments.train_curriculum` of (variant, seed); its stage summaries."""
+               sim_detector: str | None = None, export: Path | None = None,
+               log: Callable[[str], None] = print) -> list[dict]:
+    """One cell of the grid: `control.experiments.train_curriculum` of (variant, seed); its stage summaries.
+    With ``export``, the cell's small results go there after each stage (`export_cell`), so that a cell
+    stopped mid-curriculum keeps its finished stages for `restore_cell`."""
     from control.experiments import train_curriculum
 
     log(f"\n##### rl: {variant}, seed {seed} ({preset})")
-    return train_curriculum(variant, preset, seed, root, tag=tag, log=log, device=device, sim_detector=sim_detector)
+    on_stage = None if export is None else (lambda _: export_cell(root, variant, seed, export, tag, video=False))
+    return train_curriculum(variant, preset, seed, root, tag=tag, log=log, device=device, sim_detector=sim_detector,
+                            on_stage=on_stage)
 
 
 def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *, train: bool = True,
@@ -325,9 +348,9 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     cells one after the other here, 'ray' as Ray tasks of ``cpus_per_cell`` CPUs each (`control.grid`; a local
     Ray of ``ray_cpus`` CPUs, or RAY_ADDRESS's cluster), each retried ``retries`` times; each cell's time goes
     to <root>/paper/grid.json as it finishes (`record_cell`) and, with ``export``, its small results there and
-    then (`export_cell`: a grid that is stopped keeps in ``export`` what finished), and the finished cells
-    already in ``export`` are put back under ``root`` first and not trained again (`restore_cell`: a grid goes on
-    across checkouts that keep only ``export``). Raises control.grid.GridError naming the cells that failed (after the others
+    after each of its stages (`train_cell`: a grid that is stopped keeps in ``export`` what finished), and what
+    ``export`` already holds of a cell (finished stages, their policy) is put back under ``root`` first and not
+    trained again (`restore_cell`: a grid goes on across checkouts that keep only ``export``). Raises control.grid.GridError naming the cells that failed (after the others
     finished; nothing is evaluated then)."""
     from control.evaluation import EVAL_PRESETS, evaluate_runs, report
 
@@ -340,16 +363,17 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         cells = [Cell(v, s) for v in variants for s in seeds]
         # a Ray task logs through its own print (Ray forwards it); the local engine through ``log``
         cell_fn = functools.partial(train_cell, preset=preset, root=root, tag=tag, device=device,
-                                    sim_detector=sim_detector, **({"log": log} if engine == "local" else {}))
+                                    sim_detector=sim_detector, export=export,
+                                    **({"log": log} if engine == "local" else {}))
         log(f"\n##### rl: {len(cells)} cells ({preset}, engine {engine})")
-        if export is not None:  # cells an earlier checkout finished and exported are not trained again
+        if export is not None:  # what an earlier checkout trained and exported is not trained again
             for c in cells:
-                if restore_cell(export, root, c.variant, c.seed, tag) is None:
-                    log(f"{c.variant} seed {c.seed}: put back from {export} (trained before); not trained again")
+                if put_back := restore_cell(export, root, c.variant, c.seed, tag):
+                    log(f"{c.variant} seed {c.seed}: stages {put_back} put back from {export}; not trained again")
 
         def landed(cell: Cell, entry: dict) -> None:
             record_cell(out / "grid.json", cell, entry, engine, cpus_per_cell)
-            if export is not None:
+            if export is not None:  # again in the driver: a cell that a cluster's node trained lands here too
                 export_cell(root, cell.variant, cell.seed, export, tag, video=False)
                 _copy(out / "grid.json", Path(export) / "grid.json", [])
 

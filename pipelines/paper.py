@@ -35,9 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-eval", action="store_true", help="skip the real-detector evaluation")
     p.add_argument("--export", type=Path, default=None,
                    help="copy the small results (curves, configs, final policies, evaluations, table, figure, "
-                        "videos, grid.json) to this folder, e.g. results/cpu: each cell's as soon as it finishes "
-                        "training, the rest at the end; the finished cells already there (an earlier checkout's) "
-                        "are put back and not trained again")
+                        "videos, grid.json) to this folder, e.g. results/cpu: each cell's after each of its stages, "
+                        "the rest at the end; what is already there of a cell (an earlier checkout's finished "
+                        "stages) is put back and not trained again")
     p.add_argument("--tag", default="", help="the runs of `make rl ARGS='--tag TAG'` (rl/<variant>+<tag>/)")
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                    help="where updates, the real detector and the policies compute (auto: CUDA when torch sees a GPU)")

@@ -121,12 +121,12 @@ def test_a_grid_exports_each_cell_as_it_finishes_and_its_record_grows_across_run
     root, export = tmp_path / "smoke", tmp_path / "export"
     seen_before = {}
 
-    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, log=print):
+    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, log=print, **_):
         seen_before[seed] = sorted(str(p.relative_to(export)) for p in export.rglob("progress.csv")) if export.exists() else []
         out = []
         for i, st in enumerate(experiments.VARIANTS[variant][1]):
             _progress(experiments.stage_dir(root, variant, seed, st.name, tag), [100 * (i + 1)], [0.5])
-            (experiments.stage_dir(root, variant, seed, st.name, tag) / "config.json").write_text('{"loop": {"eval_episodes": 10}}')
+            (experiments.stage_dir(root, variant, seed, st.name, tag) / "config.json").write_text('{"loop": {"eval_episodes": 10, "epochs": 1}}')
             out.append({"stage": st.name, "epochs": 1, "env_steps": 100, "wall_s": 60.0 + seed, "dir": "x"})
         return out
 
@@ -282,18 +282,24 @@ def test_eye_figure_bins_the_cameras_move_by_the_occlusion_at_the_start(tmp_path
     assert (tmp_path / "out" / "eye_behaviour.csv").read_text().splitlines()[0].startswith("run,occlusion_lo")
 
 
-def _exported_cell(export, variant, seed, epochs_done, epochs, policy=None):
-    """What `export_cell` leaves for a cell: per stage progress.csv and config.json, the final policy."""
+def _stage_files(run_dir, epochs_done, epochs, wall0=0.0):
+    """A stage folder's progress.csv (``epochs_done`` rows) and config.json (``epochs`` asked for)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with (run_dir / "progress.csv").open("w") as f:
+        w = csv.writer(f)
+        w.writerow(["epoch", "env_steps", "wall_s", "eval_success_rate"])
+        w.writerows([e + 1, 100 * (e + 1), 30.0 * (e + 1) + wall0, 0.5] for e in range(epochs_done))
+    (run_dir / "config.json").write_text(json.dumps({"loop": {"epochs": epochs, "eval_episodes": 10}}))
+
+
+def _exported_cell(export, variant, seed, done, policy):
+    """What `export_cell` leaves of a cell whose first ``done`` stages finished (2 epochs each) and whose next
+    one stopped after 1: per stage progress.csv and config.json, and the policy to go on from."""
     run = export / "rl" / variant / f"seed{seed}"
-    for i, st in enumerate(experiments.VARIANTS[variant][1]):
-        (run / st.name).mkdir(parents=True)
-        with (run / st.name / "progress.csv").open("w") as f:
-            w = csv.writer(f)
-            w.writerow(["epoch", "env_steps", "wall_s", "eval_success_rate"])
-            w.writerows([e + 1, 100 * (e + 1), 30.0 * (e + 1) + i, 0.5] for e in range(epochs_done))
-        (run / st.name / "config.json").write_text(json.dumps({"loop": {"epochs": epochs, "eval_episodes": 10}}))
-    if policy is not None:
-        paper.export_policy(policy, run / "policy.pt")
+    stages = experiments.VARIANTS[variant][1]
+    for i, st in enumerate(stages):
+        _stage_files(run / st.name, 2 if i < done else 1, 2, wall0=i)
+    paper.export_policy(policy, run / "policy.pt" if done == len(stages) else run / stages[done - 1].name / "policy.pt")
     return run
 
 
@@ -302,12 +308,9 @@ def test_a_finished_cell_of_an_export_is_put_back_and_its_stages_are_not_trained
     there back, `train_curriculum` skips their stages and evaluation takes the exported policy."""
     root, export = tmp_path / "root", tmp_path / "export"
     ck = _checkpoint(tmp_path)
-    _exported_cell(export, "cam-static", 0, 2, 2, policy=ck)
-    _exported_cell(export, "cam-static", 1, 1, 2, policy=ck)  # stopped after 1 of 2 epochs: train it again
-    assert paper.restore_cell(export, root, "cam-static", 0) is None
-    assert "stopped at epoch 1 of 2" in paper.restore_cell(export, root, "cam-static", 1)
-    assert "has a run of it" in paper.restore_cell(export, root, "cam-static", 0)  # root's run is never overwritten
-    assert not experiments.stage_dir(root, "cam-static", 1, "static-nodistr").exists()
+    _exported_cell(export, "cam-static", 0, 2, ck)
+    assert paper.restore_cell(export, root, "cam-static", 0) == ["static-nodistr", "distractors"]
+    assert paper.restore_cell(export, root, "cam-static", 0) == []  # root's run is never overwritten
 
     def no_training(*a, **k):
         raise AssertionError("a restored stage was built for training")
@@ -320,16 +323,42 @@ def test_a_finished_cell_of_an_export_is_put_back_and_its_stages_are_not_trained
     assert last.name == experiments.RESTORED_POLICY and last.read_bytes() == (export / "rl/cam-static/seed0/policy.pt").read_bytes()
     agent, record = experiments.load_policy(last, gym.make("control.envs:OccludedPush-v0"))
     assert record["variant"] == "cam-static"
-    with pytest.raises(AssertionError, match="built for training"):  # an unfinished cell does train
-        experiments.train_curriculum("cam-static", "smoke", 1, root, progress=None, log=lambda _: None)
+
+
+def test_a_cell_exported_mid_curriculum_goes_on_from_its_last_finished_stage(tmp_path, capsys):
+    root, export = tmp_path / "root", tmp_path / "export"
+    _exported_cell(export, "cam-static", 1, 1, _checkpoint(tmp_path))  # distractors stopped after 1 of 2 epochs
+    assert paper.restore_cell(export, root, "cam-static", 1) == ["static-nodistr"]
+    assert not experiments.stage_dir(root, "cam-static", 1, "distractors").exists()  # its epoch is not kept
+    summary = experiments.train_curriculum("cam-static", "smoke", 1, root, progress=None, log=lambda _: None)
+    assert [s["stage"] for s in summary] == ["static-nodistr", "distractors"] and summary[0]["restored"]
+    trained = experiments.stage_dir(root, "cam-static", 1, "distractors")
+    assert "restored" not in summary[1] and summary[1]["epochs"] == experiments.read_stage_record(trained)["loop"]["epochs"]
+    restored = experiments.stage_dir(root, "cam-static", 1, "static-nodistr") / experiments.RESTORED_POLICY
+    assert f"initialised from {restored} (weights + normaliser" in capsys.readouterr().out  # the trainer's log
+
+
+def test_an_exported_cell_keeps_one_policy_the_final_one_or_the_one_to_go_on_from(tmp_path):
+    root, export = tmp_path / "root", tmp_path / "export"
+    first, last = (experiments.stage_dir(root, "cam-static", 0, st) for st in ("static-nodistr", "distractors"))
+    _stage_files(first, 2, 2)
+    _stage_files(last, 1, 2)
+    for d in (first, last):
+        (d / "checkpoint.pt").write_bytes(_checkpoint(tmp_path / d.name).read_bytes())
+    run = export / "rl" / "cam-static" / "seed0"
+    paper.export_cell(root, "cam-static", 0, export)
+    assert (run / "static-nodistr" / "policy.pt").exists() and not (run / "policy.pt").exists()
+    _stage_files(last, 2, 2)  # the last stage finishes
+    paper.export_cell(root, "cam-static", 0, export)
+    assert (run / "policy.pt").exists() and not (run / "static-nodistr" / "policy.pt").exists()
 
 
 def test_a_grid_puts_back_the_finished_cells_of_its_export_before_it_trains(tmp_path, monkeypatch):
     root, export = tmp_path / "root", tmp_path / "export"
-    _exported_cell(export, "cam-static", 0, 1, 1, policy=_checkpoint(tmp_path))
+    _exported_cell(export, "cam-static", 0, 2, _checkpoint(tmp_path))
     put_back = {}
 
-    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, log=print):
+    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, export=None, log=print):
         put_back[seed] = experiments.restored_policy(experiments.stage_dir(root, variant, seed, "distractors")) is not None
         return [{"stage": "distractors", "epochs": 1, "env_steps": 100, "wall_s": 1.0, "dir": "x"}]
 
