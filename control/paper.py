@@ -291,8 +291,10 @@ def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "
     if any(d.exists() and any(d.iterdir()) for d in dirs):
         return []
     done = _finished_prefix([src / st.name for st in stages])
+    if not done:
+        return []
     policy = src / "policy.pt" if done == len(stages) else src / stages[done - 1].name / "policy.pt"
-    if not done or not policy.exists():
+    if not policy.exists():
         return []
     written: list[Path] = []
     for st, d in zip(stages[:done], dirs):
