@@ -378,6 +378,11 @@ def restored_policy(run_dir: Path) -> Path | None:
     return run_dir / RESTORED_POLICY if (run_dir / RESTORED_POLICY).exists() else None
 
 
+def stage_policy(run_dir: Path) -> Path:
+    """The policy a stage folder holds: its checkpoint.pt, or its restored policy (`restored_policy`)."""
+    return restored_policy(run_dir) or Path(run_dir) / "checkpoint.pt"
+
+
 def stage_finished(run_dir: Path) -> bool:
     """Whether the stage folder's progress.csv reached the epochs its config.json asks for."""
     run_dir = Path(run_dir)
@@ -390,8 +395,7 @@ def stage_finished(run_dir: Path) -> bool:
 def last_stage_checkpoint(root: Path, variant: str, seed: int, tag: str = "") -> Path:
     """The checkpoint of the last stage of ``variant``'s curriculum: the policy that evaluation takes (its
     restored policy where the stage was put back from an export, `restored_policy`)."""
-    run_dir = stage_dir(root, variant, seed, VARIANTS[variant][1][-1].name, tag)
-    return restored_policy(run_dir) or run_dir / "checkpoint.pt"
+    return stage_policy(stage_dir(root, variant, seed, VARIANTS[variant][1][-1].name, tag))
 
 
 def read_stage_record(run_dir: Path) -> dict:
@@ -506,7 +510,7 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         run_dir = Path(resume) if st.name == resume_stage else stage_dir(root, variant, seed, st.name, tag)
         skip = (stage and st.name != stage) or (resume_stage and i < names.index(resume_stage))
         if skip:
-            previous = restored_policy(run_dir) or run_dir / "checkpoint.pt"
+            previous = stage_policy(run_dir)
             continue
         _check_same_detector(run_dir, det_record)
         if i <= restored_upto:

@@ -224,7 +224,7 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
     policy (`export_policy`; where the last stage has not finished, the policy of the last finished stage in
     that stage's folder instead, so that `restore_cell` can go on from it), its evaluation and, with ``video``,
     its first episode video (what exists)."""
-    from control.experiments import RESTORED_POLICY, restored_policy
+    from control.experiments import RESTORED_POLICY, stage_policy
 
     root, dest = Path(root), Path(dest)
     name = run_name(variant, tag)
@@ -236,7 +236,7 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
         written += export_stage(d, run / st.name, policy=False)
     done = _finished_prefix(dirs)
     if done:
-        src = restored_policy(dirs[done - 1]) or dirs[done - 1] / "checkpoint.pt"
+        src = stage_policy(dirs[done - 1])
         keep = run / "policy.pt" if done == len(stages) else run / stages[done - 1].name / "policy.pt"
         if src.exists():
             if src.name == RESTORED_POLICY:
