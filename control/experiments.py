@@ -75,6 +75,20 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
 }
 
 
+def shared_stages(variant: str, other: str) -> int:
+    """How many stages, from the first on, ``variant``'s curriculum has in common with ``other``'s: the same
+    architecture and the same stages (name, env and its settings, camera, finetune) up to and including each,
+    so that at one preset, seed and simulated detector they are the same training run (e.g. cam-active-abstr-vis
+    and cam-active-abstr up to the distractor stage, where only the first has the visibility reward)."""
+    (arch, stages), (other_arch, other_stages) = VARIANTS[variant], VARIANTS[other]
+    if variant == other or arch != other_arch:
+        return 0
+    n = 0
+    while n < min(len(stages), len(other_stages)) and stages[n] == other_stages[n]:
+        n += 1
+    return n
+
+
 @dataclass(frozen=True)
 class RLPreset:
     agent: AgentConfig
@@ -453,8 +467,10 @@ def cycle_progress():
     return update
 
 
-def _restored_summary(run_dir: Path, name: str) -> dict:
-    """The summary `train_curriculum` returns for a stage put back from an export: its progress.csv's last row."""
+def _restored_summary(run_dir: Path, name: str, variant: str) -> dict:
+    """The summary `train_curriculum` returns for a stage put back from an export (or taken from another variant,
+    `control.paper.borrow_stages`): its progress.csv's last row, and ``trained_by`` where the variant that
+    trained it (its config.json's) is another than ``variant``, so that a grid's time counts it once."""
     from data.io import repo_relative
 
     path = Path(run_dir) / "progress.csv"
@@ -463,8 +479,10 @@ def _restored_summary(run_dir: Path, name: str) -> dict:
         raise ExperimentError(f"{run_dir} belongs to a run put back from an export but has no progress.csv rows; "
                               f"delete the run's folder to train it again")
     last = rows[-1]
+    trained_by = read_stage_record(run_dir).get("variant", variant)
     return {"stage": name, "epochs": int(last["epoch"]), "env_steps": int(last["env_steps"]),
-            "wall_s": float(last["wall_s"]), "dir": repo_relative(run_dir), "restored": True}
+            "wall_s": float(last["wall_s"]), "dir": repo_relative(run_dir), "restored": True,
+            **({"trained_by": trained_by} if trained_by != variant else {})}
 
 
 def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overrides: dict | None = None,
@@ -514,7 +532,7 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
             continue
         _check_same_detector(run_dir, det_record)
         if i <= restored_upto:
-            summary.append(_restored_summary(run_dir, st.name))
+            summary.append(_restored_summary(run_dir, st.name, variant))
             log(f"stage {st.name} finished in an earlier checkout (put back from its export); skipping")
             previous = restored_policy(run_dir)
             continue

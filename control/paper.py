@@ -207,6 +207,17 @@ def _copy(src: Path, dst: Path, written: list[Path]) -> None:
         written.append(dst)
 
 
+def _copy_policy(src: Path, dst: Path, written: list[Path]) -> None:
+    """A stage's policy (`control.experiments.stage_policy`) to ``dst``: a restored policy as it is, a
+    checkpoint without its optimiser state (`export_policy`)."""
+    from control.experiments import RESTORED_POLICY
+
+    if src.name == RESTORED_POLICY:
+        _copy(src, dst, written)
+    else:
+        written.append(export_policy(src, dst))
+
+
 def export_stage(stage: Path, dest: Path, policy: bool = True) -> list[Path]:
     """One stage's small results into ``dest``: its progress.csv and config.json and, with ``policy``, its
     checkpoint as policy.pt (`export_policy`). Returns the files written (what exists of them)."""
@@ -224,7 +235,7 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
     policy (`export_policy`; where the last stage has not finished, the policy of the last finished stage in
     that stage's folder instead, so that `restore_cell` can go on from it), its evaluation and, with ``video``,
     its first episode video (what exists)."""
-    from control.experiments import RESTORED_POLICY, stage_policy
+    from control.experiments import stage_policy
 
     root, dest = Path(root), Path(dest)
     name = run_name(variant, tag)
@@ -239,10 +250,7 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
         src = stage_policy(dirs[done - 1])
         keep = run / "policy.pt" if done == len(stages) else run / stages[done - 1].name / "policy.pt"
         if src.exists():
-            if src.name == RESTORED_POLICY:
-                _copy(src, keep, written)
-            else:
-                written.append(export_policy(src, keep))
+            _copy_policy(src, keep, written)
             for old in [run / "policy.pt"] + [run / st.name / "policy.pt" for st in stages]:
                 if old != keep and old.exists():
                     old.unlink()  # one policy per cell: the final one, or the one to go on from
@@ -304,15 +312,48 @@ def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "
     return [st.name for st in stages[:done]]
 
 
+def borrow_stages(root: Path, variant: str, seed: int, tag: str = "") -> tuple[str, list[str]] | None:
+    """Where another variant has already trained, at this seed, the stages ``variant``'s curriculum begins with
+    (`control.experiments.shared_stages`: the same architecture and stages, hence the same run), put them
+    under ``variant``'s folders as a restored prefix, as `restore_cell` does: each stage's progress.csv and
+    config.json (which names the variant that trained it), and the last one's policy as its RESTORED_POLICY;
+    `train_curriculum` then trains only the stages after it. The variant with the most finished shared stages
+    lends them. Nothing is done where ``variant`` has a run of its own under ``root``. Returns (the variant that
+    lent, the stages taken), or None."""
+    from control.experiments import RESTORED_POLICY, shared_stages, stage_policy
+
+    stages = VARIANTS[variant][1]
+    dirs = [stage_dir(root, variant, seed, st.name, tag) for st in stages]
+    if any(d.exists() and any(d.iterdir()) for d in dirs):
+        return None
+    lenders = []
+    for other in VARIANTS:
+        if n := shared_stages(variant, other):
+            other_dirs = [stage_dir(root, other, seed, st.name, tag) for st in stages[:n]]
+            done = _finished_prefix(other_dirs)
+            if done and stage_policy(other_dirs[done - 1]).exists():
+                lenders.append((done, other, other_dirs))
+    if not lenders:
+        return None
+    done, other, other_dirs = max(lenders, key=lambda lender: lender[0])
+    written: list[Path] = []
+    for src, d in zip(other_dirs[:done], dirs):
+        for file in ("progress.csv", "config.json"):
+            _copy(src / file, d / file, written)
+    _copy_policy(stage_policy(other_dirs[done - 1]), dirs[done - 1] / RESTORED_POLICY, written)
+    return other, [st.name for st in stages[:done]]
+
+
 def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_cell: float) -> None:
     """Add (or replace) one finished cell's times in ``grid_json``, so the record grows cell by cell and a
     grid resumed in another run keeps the cells of the earlier ones. ``wall_s``: this run's time on the cell
     (near 0 where its stages had finished before); ``stages_wall_s``: its stages' own clocks, which carry
-    over resumes, i.e. what the cell cost in all."""
+    over resumes, i.e. what the cell cost in all (less the stages it took from another variant)."""
     grid_json = Path(grid_json)
     record = json.loads(grid_json.read_text()) if grid_json.exists() else {"cells": []}
     cells = [c for c in record.get("cells", []) if (c["variant"], c["seed"]) != (cell.variant, cell.seed)]
-    stages_wall = round(sum(st["wall_s"] for st in entry["result"]), 1)  # train_cell's stage summaries
+    # train_cell's stage summaries; a stage another variant trained (borrow_stages) is that variant's time
+    stages_wall = round(sum(st["wall_s"] for st in entry["result"] if "trained_by" not in st), 1)
     cells.append({"variant": cell.variant, "seed": cell.seed, "wall_s": entry["wall_s"], "stages_wall_s": stages_wall,
                   "engine": engine, "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
                   "stages": entry["result"]})
@@ -329,6 +370,9 @@ def train_cell(variant: str, seed: int, *, preset: str, root: Path, tag: str = "
     from control.experiments import train_curriculum
 
     log(f"\n##### rl: {variant}, seed {seed} ({preset})")
+    if lent := borrow_stages(root, variant, seed, tag):
+        log(f"stages {lent[1]} are {lent[0]}'s of seed {seed} (the same run: control.experiments.shared_stages); "
+            f"taken from it, not trained again")
     on_stage = None if export is None else (lambda _: export_cell(root, variant, seed, export, tag, video=False))
     return train_curriculum(variant, preset, seed, root, tag=tag, log=log, device=device, sim_detector=sim_detector,
                             on_stage=on_stage)

@@ -5,11 +5,13 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from control import evaluation as ev
 from control import experiments
 from control import paper
 from control.agents import AgentConfigError
+from control.grid import Cell
 from pipelines import export_run, rl
 
 REPO = Path(__file__).resolve().parents[2]
@@ -365,3 +367,52 @@ def test_a_grid_puts_back_the_finished_cells_of_its_export_before_it_trains(tmp_
     monkeypatch.setattr(paper, "train_cell", fake_cell)
     paper.run_paper("smoke", root, ["cam-static"], [0, 1], evaluate=False, engine="local", log=lambda _: None, export=export)
     assert put_back == {0: True, 1: False}
+
+
+def test_variants_share_the_stages_before_the_first_that_differs_and_only_with_the_same_architecture():
+    assert experiments.shared_stages("cam-active-abstr-vis", "cam-active-abstr") == 2  # the reward is the distractors'
+    assert experiments.shared_stages("cam-active-abstr", "cam-active-abstr-vis") == 2
+    assert experiments.shared_stages("cam-active-abstr-randpre", "cam-active-abstr") == 0  # another first stage
+    assert experiments.shared_stages("cam-active-abstr-nopretrain", "cam-active-abstr") == 0
+    assert experiments.shared_stages("cam-active-full", "cam-active-abstr") == 0  # another architecture
+    assert experiments.shared_stages("cam-random", "cam-static") == 0
+    assert experiments.shared_stages("cam-active-abstr", "cam-active-abstr") == 0
+
+
+def test_a_cell_takes_the_stages_another_variant_trained_and_trains_only_the_rest(tmp_path, capsys):
+    root = tmp_path / "root"
+    lender = [experiments.stage_dir(root, "cam-active-abstr", 0, st) for st in ("static-nodistr", "active-nodistr")]
+    for d in lender:
+        _stage_files(d, 2, 2)
+        (d / "config.json").write_text(json.dumps({"variant": "cam-active-abstr", "loop": {"epochs": 2}}))
+        (d / "checkpoint.pt").write_bytes(_checkpoint(tmp_path / d.name, "cam-active-abstr").read_bytes())
+    summary = paper.train_cell("cam-active-abstr-vis", 0, preset="smoke", root=root)
+    assert [s["stage"] for s in summary] == ["static-nodistr", "active-nodistr", "distractors"]
+    assert summary[0]["restored"] and summary[1]["restored"] and "restored" not in summary[2]
+    assert summary[1]["trained_by"] == "cam-active-abstr" and "trained_by" not in summary[2]
+    paper.record_cell(tmp_path / "grid.json", Cell("cam-active-abstr-vis", 0), {"wall_s": 1.0, "result": summary}, "local", 2)
+    cell = json.loads((tmp_path / "grid.json").read_text())["cells"][0]
+    assert cell["stages_wall_s"] == round(summary[2]["wall_s"], 1)  # the lender's stages count in its own cell
+    taken = experiments.stage_dir(root, "cam-active-abstr-vis", 0, "active-nodistr")
+    assert (taken / "progress.csv").read_bytes() == (lender[1] / "progress.csv").read_bytes()
+    out = capsys.readouterr().out
+    assert "stages ['static-nodistr', 'active-nodistr'] are cam-active-abstr's of seed 0" in out
+    assert f"initialised from {taken / experiments.RESTORED_POLICY} (weights + normaliser" in out
+    trained = experiments.stage_dir(root, "cam-active-abstr-vis", 0, "distractors")
+    assert experiments.read_stage_record(trained)["stage"]["env_kwargs"] == {"visibility_reward": 0.25}
+
+
+def test_only_finished_shared_stages_are_taken_and_never_over_a_run_of_the_cells_own(tmp_path):
+    root = tmp_path / "root"
+    first, second = (experiments.stage_dir(root, "cam-active-abstr", 1, st) for st in ("static-nodistr", "active-nodistr"))
+    _stage_files(first, 2, 2)
+    (first / "checkpoint.pt").write_bytes(_checkpoint(tmp_path, "cam-active-abstr").read_bytes())
+    _stage_files(second, 1, 2)  # stopped mid-way: not the same run yet
+    (second / "checkpoint.pt").write_bytes(b"not a finished stage")
+    assert paper.borrow_stages(root, "cam-active-abstr-vis", 1) == ("cam-active-abstr", ["static-nodistr"])
+    taken = experiments.stage_dir(root, "cam-active-abstr-vis", 1, "static-nodistr") / experiments.RESTORED_POLICY
+    assert "critic_opt" not in torch.load(taken, weights_only=True)["agent"]  # the policy, not the optimiser
+    assert not experiments.stage_dir(root, "cam-active-abstr-vis", 1, "active-nodistr").exists()
+    assert paper.borrow_stages(root, "cam-active-abstr-vis", 1) is None  # it has a run of its own now
+    assert paper.borrow_stages(root, "cam-active-abstr-vis", 2) is None  # nothing trained at that seed
+    assert paper.borrow_stages(root, "cam-active-full", 1) is None  # another architecture
