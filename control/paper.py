@@ -233,8 +233,9 @@ def export_stage(stage: Path, dest: Path, policy: bool = True) -> list[Path]:
 def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", video: bool = True) -> list[Path]:
     """One (variant, seed) run's small results into ``dest``: per stage progress.csv and config.json, the final
     policy (`export_policy`; where the last stage has not finished, the policy of the last finished stage in
-    that stage's folder instead, so that `restore_cell` can go on from it), its evaluation and, with ``video``,
-    its first episode video (what exists)."""
+    that stage's folder instead, so that `restore_cell` can go on from it), the policies of the finished stages
+    that another variant takes (`borrow_stages`) in their folders, its evaluation and, with ``video``, its first
+    episode video (what exists)."""
     from control.experiments import stage_policy
 
     root, dest = Path(root), Path(dest)
@@ -249,15 +250,29 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
     if done:
         src = stage_policy(dirs[done - 1])
         keep = run / "policy.pt" if done == len(stages) else run / stages[done - 1].name / "policy.pt"
+        lent = [run / st.name / "policy.pt" for st, d in zip(stages[:done], dirs) if st.name in _lent_stages(variant)
+                and stage_policy(d).exists()]
         if src.exists():
             _copy_policy(src, keep, written)
+            for st, d in zip(stages[:done], dirs):
+                if run / st.name / "policy.pt" in lent and run / st.name / "policy.pt" != keep:
+                    _copy_policy(stage_policy(d), run / st.name / "policy.pt", written)
             for old in [run / "policy.pt"] + [run / st.name / "policy.pt" for st in stages]:
-                if old != keep and old.exists():
+                if old != keep and old not in lent and old.exists():
                     old.unlink()  # one policy per cell: the final one, or the one to go on from
     ev = root / "eval" / name / f"seed{seed}"
     for file in ("eval.json",) + (("episode000_real.gif",) if video else ()):
         _copy(ev / file, dest / "eval" / name / f"seed{seed}" / file, written)
     return written
+
+
+def _lent_stages(variant: str) -> set[str]:
+    """The stages of ``variant`` after which another variant's curriculum goes its own way
+    (`control.experiments.shared_stages`): their policies are what `borrow_stages` lends, so an export keeps them."""
+    from control.experiments import shared_stages
+
+    stages = VARIANTS[variant][1]
+    return {stages[n - 1].name for other in VARIANTS if (n := shared_stages(variant, other))}
 
 
 def _finished_prefix(dirs: list[Path]) -> int:
@@ -288,7 +303,8 @@ def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "
     """Put what an earlier checkout trained of a cell and exported (`export_cell` into ``export``) back under
     ``root``, so that the grid trains only what is missing: each finished stage's progress.csv and config.json
     into its folder, and the policy to go on from (the final one, or the last finished stage's) as that stage's
-    RESTORED_POLICY (`control.experiments.restored_policy`); `train_curriculum` then skips those stages and the
+    RESTORED_POLICY (`control.experiments.restored_policy`), as are the policies another variant takes
+    (`borrow_stages`); `train_curriculum` then skips those stages and the
     next one starts from that policy. Nothing is put back where ``root`` has a run of the cell, or where the
     export has no finished stage with its policy. Returns the stages put back."""
     from control.experiments import RESTORED_POLICY
@@ -308,6 +324,8 @@ def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "
     for st, d in zip(stages[:done], dirs):
         for file in ("progress.csv", "config.json"):
             _copy(src / st.name / file, d / file, written)
+        if st.name in _lent_stages(variant):  # the policy another variant goes on from (borrow_stages)
+            _copy(src / st.name / "policy.pt", d / RESTORED_POLICY, written)
     _copy(policy, dirs[done - 1] / RESTORED_POLICY, written)
     return [st.name for st in stages[:done]]
 
@@ -413,9 +431,14 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
                                     **({"log": log} if engine == "local" else {}))
         log(f"\n##### rl: {len(cells)} cells ({preset}, engine {engine})")
         if export is not None:  # what an earlier checkout trained and exported is not trained again
-            for c in cells:
-                if put_back := restore_cell(export, root, c.variant, c.seed, tag):
-                    log(f"{c.variant} seed {c.seed}: stages {put_back} put back from {export}; not trained again")
+            from control.experiments import shared_stages
+
+            # the cells, and at their seeds the variants that can lend them stages (borrow_stages)
+            wanted = list(dict.fromkeys([(c.variant, c.seed) for c in cells] + [
+                (other, c.seed) for c in cells for other in VARIANTS if shared_stages(c.variant, other)]))
+            for v, s in wanted:
+                if put_back := restore_cell(export, root, v, s, tag):
+                    log(f"{v} seed {s}: stages {put_back} put back from {export}; not trained again")
 
         def landed(cell: Cell, entry: dict) -> None:
             record_cell(out / "grid.json", cell, entry, engine, cpus_per_cell)

@@ -369,6 +369,27 @@ def test_a_grid_puts_back_the_finished_cells_of_its_export_before_it_trains(tmp_
     assert put_back == {0: True, 1: False}
 
 
+def test_a_grid_puts_back_from_its_export_the_cells_that_lend_stages_to_its_own(tmp_path, monkeypatch):
+    earlier, root, export = tmp_path / "earlier", tmp_path / "root", tmp_path / "export"
+    policy = _checkpoint(tmp_path, "cam-active-abstr")
+    for st in ("static-nodistr", "active-nodistr", "distractors"):  # a checkout that trained cam-active-abstr, seed 0
+        _stage_files(experiments.stage_dir(earlier, "cam-active-abstr", 0, st), 2, 2)
+        (experiments.stage_dir(earlier, "cam-active-abstr", 0, st) / "checkpoint.pt").write_bytes(policy.read_bytes())
+    paper.export_cell(earlier, "cam-active-abstr", 0, export)
+    run = export / "rl" / "cam-active-abstr" / "seed0"
+    assert sorted(p.relative_to(run).as_posix() for p in run.rglob("policy.pt")) == ["active-nodistr/policy.pt", "policy.pt"]
+    lent = {}
+
+    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, export=None, log=print):
+        lent[seed] = paper.borrow_stages(root, variant, seed, tag)
+        return [{"stage": "distractors", "epochs": 1, "env_steps": 100, "wall_s": 1.0, "dir": "x"}]
+
+    monkeypatch.setattr(paper, "train_cell", fake_cell)
+    paper.run_paper("smoke", root, ["cam-active-abstr-vis"], [0, 1], evaluate=False, engine="local", log=lambda _: None,
+                    export=export)
+    assert lent == {0: ("cam-active-abstr", ["static-nodistr", "active-nodistr"]), 1: None}
+
+
 def test_variants_share_the_stages_before_the_first_that_differs_and_only_with_the_same_architecture():
     assert experiments.shared_stages("cam-active-abstr-vis", "cam-active-abstr") == 2  # the reward is the distractors'
     assert experiments.shared_stages("cam-active-abstr", "cam-active-abstr-vis") == 2
