@@ -533,7 +533,9 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         _check_same_detector(run_dir, det_record)
         if i <= restored_upto:
             summary.append(_restored_summary(run_dir, st.name, variant))
-            log(f"stage {st.name} finished in an earlier checkout (put back from its export); skipping")
+            log(f"stage {st.name} finished in an earlier checkout (put back from its export); skipping"
+                if "trained_by" not in summary[-1] else
+                f"stage {st.name} is {summary[-1]['trained_by']}'s (the same run, taken from it); skipping")
             previous = restored_policy(run_dir)
             continue
         trainer, record = build_stage(variant, st, preset_cfg, seed, run_dir, dict(overrides or {}), run_info(),

@@ -250,13 +250,13 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
     if done:
         src = stage_policy(dirs[done - 1])
         keep = run / "policy.pt" if done == len(stages) else run / stages[done - 1].name / "policy.pt"
-        lent = [run / st.name / "policy.pt" for st, d in zip(stages[:done], dirs) if st.name in _lent_stages(variant)
-                and stage_policy(d).exists()]
+        lent = {run / st.name / "policy.pt": d for st, d in zip(stages[:done], dirs)
+                if st.name in _lent_stages(variant) and stage_policy(d).exists()}
         if src.exists():
             _copy_policy(src, keep, written)
-            for st, d in zip(stages[:done], dirs):
-                if run / st.name / "policy.pt" in lent and run / st.name / "policy.pt" != keep:
-                    _copy_policy(stage_policy(d), run / st.name / "policy.pt", written)
+            for dst, d in lent.items():
+                if dst != keep:
+                    _copy_policy(stage_policy(d), dst, written)
             for old in [run / "policy.pt"] + [run / st.name / "policy.pt" for st in stages]:
                 if old != keep and old not in lent and old.exists():
                     old.unlink()  # one policy per cell: the final one, or the one to go on from

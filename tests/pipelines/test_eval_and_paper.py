@@ -418,6 +418,7 @@ def test_a_cell_takes_the_stages_another_variant_trained_and_trains_only_the_res
     assert (taken / "progress.csv").read_bytes() == (lender[1] / "progress.csv").read_bytes()
     out = capsys.readouterr().out
     assert "stages ['static-nodistr', 'active-nodistr'] are cam-active-abstr's of seed 0" in out
+    assert "stage active-nodistr is cam-active-abstr's (the same run, taken from it); skipping" in out
     assert f"initialised from {taken / experiments.RESTORED_POLICY} (weights + normaliser" in out
     trained = experiments.stage_dir(root, "cam-active-abstr-vis", 0, "distractors")
     assert experiments.read_stage_record(trained)["stage"]["env_kwargs"] == {"visibility_reward": 0.25}
