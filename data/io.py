@@ -72,12 +72,15 @@ def link_or_copy(src: str | Path, dst: str | Path) -> None:
 
 def repo_relative(path: str | Path) -> str:
     """``path`` relative to the repository when it lies inside it (what result files record, so that
-    they read the same on every machine); otherwise the absolute path."""
-    p = Path(path).resolve()
-    try:
-        return str(p.relative_to(REPO))
-    except ValueError:
-        return str(p)
+    they read the same on every machine), also where a folder of the repository is a link to other storage
+    (artifacts/ on a scratch disk); otherwise the absolute path."""
+    p = Path(os.path.abspath(path))
+    for candidate in (p, p.resolve()):
+        try:
+            return str(candidate.relative_to(REPO))
+        except ValueError:
+            pass
+    return str(p.resolve())
 
 
 def git_sha() -> str:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from data import io as io_module
 from data.io import REPO, repo_relative, replace_atomically, save_torch, write_bytes, write_json, write_text
 
 
@@ -37,6 +38,15 @@ def test_writers_create_folders_and_round_trip(tmp_path):
 def test_repo_relative_paths():
     assert repo_relative(REPO / "artifacts" / "cpu" / "detector" / "last.pt") == "artifacts/cpu/detector/last.pt"
     assert repo_relative("/definitely/elsewhere/x.pt") == "/definitely/elsewhere/x.pt"
+
+
+def test_a_repo_folder_linked_to_other_storage_is_still_recorded_relative_to_the_repo(tmp_path, monkeypatch):
+    repo, scratch = tmp_path / "repo", tmp_path / "scratch"
+    (scratch / "cpu" / "rl").mkdir(parents=True)
+    repo.mkdir()
+    (repo / "artifacts").symlink_to(scratch)  # artifacts/ on a bigger disk
+    monkeypatch.setattr(io_module, "REPO", repo.resolve())
+    assert io_module.repo_relative(repo / "artifacts" / "cpu" / "rl") == "artifacts/cpu/rl"
 
 
 def test_committed_results_hold_no_absolute_paths_of_the_machine_that_made_them():
