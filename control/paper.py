@@ -312,7 +312,7 @@ def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "
     src = Path(export) / "rl" / run_name(variant, tag) / f"seed{seed}"
     stages = VARIANTS[variant][1]
     dirs = [stage_dir(root, variant, seed, st.name, tag) for st in stages]
-    if any(d.exists() and any(d.iterdir()) for d in dirs):
+    if _has_run(dirs):
         return []
     done = _finished_prefix([src / st.name for st in stages])
     if not done:
@@ -321,13 +321,27 @@ def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "
     if not policy.exists():
         return []
     written: list[Path] = []
-    for st, d in zip(stages[:done], dirs):
-        for file in ("progress.csv", "config.json"):
-            _copy(src / st.name / file, d / file, written)
+    _put_prefix([src / st.name for st in stages[:done]], dirs, policy, written)
+    for st, d in zip(stages[:done - 1], dirs):
         if st.name in _lent_stages(variant):  # the policy another variant goes on from (borrow_stages)
             _copy(src / st.name / "policy.pt", d / RESTORED_POLICY, written)
-    _copy(policy, dirs[done - 1] / RESTORED_POLICY, written)
     return [st.name for st in stages[:done]]
+
+
+def _has_run(dirs: list[Path]) -> bool:
+    """Whether any of a cell's stage folders holds something (a run of the cell's own)."""
+    return any(d.exists() and any(d.iterdir()) for d in dirs)
+
+
+def _put_prefix(src_dirs: list[Path], dirs: list[Path], policy: Path, written: list[Path]) -> None:
+    """The finished stages ``src_dirs`` as a restored prefix of ``dirs``: each one's progress.csv and config.json,
+    and ``policy`` (`_copy_policy`) as the last one's RESTORED_POLICY, which `train_curriculum` goes on from."""
+    from control.experiments import RESTORED_POLICY
+
+    for src, d in zip(src_dirs, dirs):
+        for file in ("progress.csv", "config.json"):
+            _copy(src / file, d / file, written)
+    _copy_policy(policy, dirs[len(src_dirs) - 1] / RESTORED_POLICY, written)
 
 
 def borrow_stages(root: Path, variant: str, seed: int, tag: str = "") -> tuple[str, list[str]] | None:
@@ -338,11 +352,11 @@ def borrow_stages(root: Path, variant: str, seed: int, tag: str = "") -> tuple[s
     `train_curriculum` then trains only the stages after it. The variant with the most finished shared stages
     lends them. Nothing is done where ``variant`` has a run of its own under ``root``. Returns (the variant that
     lent, the stages taken), or None."""
-    from control.experiments import RESTORED_POLICY, shared_stages, stage_policy
+    from control.experiments import shared_stages, stage_policy
 
     stages = VARIANTS[variant][1]
     dirs = [stage_dir(root, variant, seed, st.name, tag) for st in stages]
-    if any(d.exists() and any(d.iterdir()) for d in dirs):
+    if _has_run(dirs):
         return None
     lenders = []
     for other in VARIANTS:
@@ -354,11 +368,7 @@ def borrow_stages(root: Path, variant: str, seed: int, tag: str = "") -> tuple[s
     if not lenders:
         return None
     done, other, other_dirs = max(lenders, key=lambda lender: lender[0])
-    written: list[Path] = []
-    for src, d in zip(other_dirs[:done], dirs):
-        for file in ("progress.csv", "config.json"):
-            _copy(src / file, d / file, written)
-    _copy_policy(stage_policy(other_dirs[done - 1]), dirs[done - 1] / RESTORED_POLICY, written)
+    _put_prefix(other_dirs[:done], dirs, stage_policy(other_dirs[done - 1]), [])
     return other, [st.name for st in stages[:done]]
 
 
