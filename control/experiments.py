@@ -54,8 +54,9 @@ def _chain(active: bool, distractor_kwargs: dict | None = None) -> tuple[Stage, 
 #: variant -> (architecture, curriculum). docs/spec.md "Variants to run".
 VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     "cam-static": ("cam-static", _chain(False)),
-    "cam-static-absolute": ("cam-static-absolute", _chain(False)),
-    "cam-static-image": ("cam-static-image", _chain(False)),
+    # Fig. 2a only: the paper trains these two without distractors (nothing reads a distractor stage of them)
+    "cam-static-absolute": ("cam-static-absolute", _chain(False)[:1]),
+    "cam-static-image": ("cam-static-image", _chain(False)[:1]),
     "cam-active-abstr": ("cam-active-abstr", _chain(True)),
     "cam-active-full": ("cam-active-full", _chain(True)),
     "cam-random": ("cam-random", _chain(False)),
@@ -65,10 +66,9 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
         Stage("random-nodistr", "control.envs:OccludedPush-v0", camera_override=CameraPolicy.RANDOM),
         Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True),
         Stage("distractors", "control.envs:OccludedPushDistractors-v0", finetune=True))),
-    # Fig. 2a: the active camera without distractors from scratch (no static-camera pretraining)
-    "cam-active-abstr-nopretrain": ("cam-active-abstr", (
-        Stage("active-nodistr", "control.envs:OccludedPush-v0"),
-        Stage("distractors", "control.envs:OccludedPushDistractors-v0", finetune=True))),
+    # Fig. 2a: the active camera without distractors from scratch (no static-camera pretraining), beside
+    # cam-active-abstr's pretrained curve; like the two above, nothing reads a distractor stage of it
+    "cam-active-abstr-nopretrain": ("cam-active-abstr", (Stage("active-nodistr", "control.envs:OccludedPush-v0"),)),
     "cam-active-abstr-scratch": ("cam-active-abstr", (Stage("distractors", "control.envs:OccludedPushDistractors-v0"),)),
     # the learner's proof: true cube xy observed, no image (beyond the paper)
     "state": ("state", (Stage("state", "control.envs:OccludedPushState-v0"),)),

@@ -29,6 +29,9 @@ if TYPE_CHECKING:
 GRID = ("cam-static", "cam-static-absolute", "cam-static-image", "cam-active-abstr", "cam-active-full", "cam-random",
         "cam-active-abstr-vis", "cam-active-abstr-scratch", "cam-active-abstr-nopretrain", "cam-active-abstr-randpre")
 TABLE1 = ("cam-active-abstr", "cam-active-abstr-vis", "cam-active-full", "cam-random", "cam-static")
+#: The variants evaluated with the real detector in distractor scenes: Table 1's, and the from-scratch run of the
+#: curriculum claim and ours (rows below the paper's). The others of GRID are read at their first stage (Fig. 2a).
+EVALUATED = TABLE1 + ("cam-active-abstr-scratch", "cam-active-abstr-randpre")
 
 #: Fig. 2 panels: (label, variant, stages whose curves are drawn). The x axis is the variant's env steps
 #: counted from the start of its curriculum, so pretraining costs show.
@@ -459,7 +462,7 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         run_cells(cells, cell_fn, engine=engine, num_cpus=ray_cpus, cpus_per_cell=cpus_per_cell,
                   gpus_per_cell=1 if device == "cuda" else 0, retries=retries, log=log, on_done=landed)
     if evaluate:
-        in_table = [v for v in variants if v in TABLE1 or v in ("cam-active-abstr-scratch", "cam-active-abstr-randpre")]
+        in_table = [v for v in variants if v in EVALUATED]
         log(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")
         ev = root / "eval"
         evaluate_runs(preset, root, in_table, seeds, eval_cfg or EVAL_PRESETS[preset], out_root=ev, tag=tag, log=log,

@@ -438,3 +438,14 @@ def test_only_finished_shared_stages_are_taken_and_never_over_a_run_of_the_cells
     assert paper.borrow_stages(root, "cam-active-abstr-vis", 1) is None  # it has a run of its own now
     assert paper.borrow_stages(root, "cam-active-abstr-vis", 2) is None  # nothing trained at that seed
     assert paper.borrow_stages(root, "cam-active-full", 1) is None  # another architecture
+
+
+def test_every_stage_a_grid_variant_trains_is_read_by_table_1_fig_2_or_a_claim():
+    """A grid cell's last stage is what something reads: the real-detector evaluation (Table 1 and the
+    claims on it) or a curve of Fig. 2; a stage after the last one read would be hours of training for
+    nothing (the paper trains cam-static-absolute / cam-static-image without distractors only, Fig. 2a)."""
+    drawn = {(variant, stage) for entries in paper.FIG2.values() for _, variant, stages in entries for stage in stages}
+    for variant in paper.GRID:
+        last = experiments.VARIANTS[variant][1][-1].name
+        assert variant in paper.EVALUATED or (variant, last) in drawn, (variant, last)
+    assert experiments.VARIANTS["cam-static-absolute"][1] == experiments.VARIANTS["cam-static"][1][:1]
