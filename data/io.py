@@ -50,9 +50,15 @@ def write_json(path: str | Path, obj, indent: int | None = 2, **kwargs) -> None:
 
 
 def save_torch(path: str | Path, obj, keep_previous: str | Path | None = None) -> None:
+    """``obj`` as a torch file, atomically. Saved through a file object, so the archive inside is named
+    'archive' rather than after the temporary file: the same tensors give the same bytes."""
     import torch
 
-    replace_atomically(path, lambda tmp: torch.save(obj, tmp), keep_previous)
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+
+    replace_atomically(path, write, keep_previous)
 
 
 def link_or_copy(src: str | Path, dst: str | Path) -> None:

@@ -35,6 +35,20 @@ def test_writers_create_folders_and_round_trip(tmp_path):
     assert torch.load(tmp_path / "e" / "w.pt", weights_only=True)["w"].tolist() == [0, 1, 2]
 
 
+def test_saving_the_same_tensors_twice_gives_the_same_bytes(tmp_path):
+    """A saved checkpoint or policy holds no trace of its temporary name, so a policy exported again from the same
+    weights is the same file (git sees no change in results/)."""
+    import torch
+
+    obj = {"w": torch.arange(6.0).reshape(2, 3), "epoch": 3}
+    save_torch(tmp_path / "a.pt", obj)
+    save_torch(tmp_path / "b" / "policy.pt", obj)
+    save_torch(tmp_path / "a.pt", obj, keep_previous=tmp_path / "a.prev.pt")
+    assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "b" / "policy.pt").read_bytes()
+    assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "a.prev.pt").read_bytes()
+    assert torch.equal(torch.load(tmp_path / "b" / "policy.pt", weights_only=True)["w"], obj["w"])
+
+
 def test_repo_relative_paths():
     assert repo_relative(REPO / "artifacts" / "cpu" / "detector" / "last.pt") == "artifacts/cpu/detector/last.pt"
     assert repo_relative("/definitely/elsewhere/x.pt") == "/definitely/elsewhere/x.pt"
