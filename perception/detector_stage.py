@@ -22,12 +22,12 @@ from data.io import replace_atomically, repo_relative, run_info, write_bytes, wr
 from perception.coco_data import CocoCubeDataset
 from perception.devices import resolve_device
 from perception.detector_train import (
-    VISIBILITY_BINS, TrainConfig, calibrate, coco_ap, detection_by_size, fit, iterations_per_epoch, latest_checkpoint,
-    per_image_outcomes, predict, rate_by_visibility, threshold_sweep,
+    CHECKPOINT_NAME, SNAPSHOT_DIR, VISIBILITY_BINS, TrainConfig, calibrate, coco_ap, detection_by_size, fit,
+    iterations_per_epoch, latest_checkpoint, per_image_outcomes, predict, rate_by_visibility, threshold_sweep,
 )
 from perception.frcnn import (
-    DetectorModelConfig, WeightsError, build_model, detectron2_model_config, is_detectron2_file, load_pretrained,
-    read_weights_file, torchvision_coco_resnet50_state,
+    DetectorModelConfig, WeightsError, build_model, detectron2_model_config, is_detectron2_file, load_checkpoint,
+    load_pretrained, read_weights_file, torchvision_coco_resnet50_state,
 )
 
 #: Lifting plane: the env's default (cube mid-height above the table top), see control.envs.
@@ -86,13 +86,14 @@ def _warn_to_stderr(line: str) -> None:
 def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None = None, weights: Path | None = None,
                             torchvision_coco: bool = False, epochs: int | None = None, input_scale: int | None = None,
                             checkpoint_every_s: float | None = None, score_threshold: float | None = None,
+                            snapshot_every: int | None = None,
                             warn: Callable[[str], None] | None = _warn_to_stderr) -> DetectorPreset:
     """The preset ``preset`` (a key of DETECTOR_PRESETS) changed by a command line's overrides, as `make
     detector` trains it: ``seed`` into the training config; ``backbone``; init weights (``weights``, a local
     torchvision .pth or detectron2 .pkl, or ``torchvision_coco``) make the model pretrained with torchvision's
     1024-wide box head (and a .pkl the detectron2 stem and pixel normalisation), none make it train from
     scratch with no heads-only epochs; ``input_scale`` (the 64 px image is resized to 64 * input_scale px inside
-    the network; the anchors scale with it); ``epochs``, ``checkpoint_every_s``, ``score_threshold``. The paper
+    the network; the anchors scale with it); ``epochs``, ``checkpoint_every_s``, ``score_threshold``, ``snapshot_every`` (TrainConfig.snapshot_every_iters). The paper
     preset without init weights trains from scratch: one line to ``warn``. Raises DetectorSettingError
     naming the flag and value (an unknown preset or backbone, epochs < 1, a negative or NaN interval)."""
     if preset not in DETECTOR_PRESETS:
@@ -124,7 +125,8 @@ def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None 
     if weights and is_detectron2_file(weights):
         model_cfg = detectron2_model_config(model_cfg)
     for flag, field, value in (("--epochs", "epochs", epochs),
-                               ("--checkpoint-every-s", "checkpoint_every_s", checkpoint_every_s)):
+                               ("--checkpoint-every-s", "checkpoint_every_s", checkpoint_every_s),
+                               ("--snapshot-every", "snapshot_every_iters", snapshot_every)):
         if value is not None:
             try:
                 train_cfg = replace(train_cfg, **{field: value})
@@ -310,6 +312,46 @@ def evaluate_and_calibrate(model, model_cfg: DetectorModelConfig, val: CocoCubeD
     plot_detection_rate(table, params, out / "detection_rate_vs_v.png")
     plot_predictions(val, preds, coco_val, threshold, out / "predictions.png")
     return result
+
+
+def evaluate_snapshots(run_dir: Path, val: CocoCubeDataset, threshold: float, lift_plane_z: float) -> list[dict]:
+    """AP and the in-loop detection rate against training iterations: each snapshot of a run trained with
+    TrainConfig.snapshot_every_iters (``run_dir``/snapshots/iter<N>.pt), then its last.pt, on the images of
+    ``val`` (a subset of the split is fine). A row per checkpoint: iteration, the training minutes it had
+    reached, AP50 over the images with the cube at v >= 0.3 (metrics.json's v_at_least_0.3), AP over all, the
+    detection rate at ``threshold`` with the cube in view (all, and v >= 0.3), the median lifting error of those
+    detections, and the iteration and AP50 relative to the last.pt row."""
+    run_dir = Path(run_dir)
+    ids = {im["id"] for im in val.images}
+    coco = {**val.coco, "images": val.images,
+            "annotations": [a for a in val.coco["annotations"] if a["image_id"] in ids]}
+    visible = [a["image_id"] for a in coco["annotations"] if a["visible_fraction"] >= 0.3]
+    rows = []
+    for path in sorted((run_dir / SNAPSHOT_DIR).glob("iter*.pt")) + [run_dir / CHECKPOINT_NAME]:
+        ck = load_checkpoint(path)
+        model = build_model(DetectorModelConfig.from_dict(ck["model_config"]))
+        model.load_state_dict(ck["model"])
+        t = time.perf_counter()
+        with torch.inference_mode():
+            preds = predict(model, val)
+        eval_s = time.perf_counter() - t
+        outcomes = per_image_outcomes(coco, preds, threshold, lift_plane_z)
+        seen = [o for o in outcomes if o["visible_fraction"] >= 0.3]
+        lifts = [o["lift_error_m"] for o in outcomes if o["detected"] and o["lift_error_m"] is not None]
+        rows.append({
+            "checkpoint": path.name, "iteration": int(ck["iteration"]), "train_min": round(ck["train_wall_s"] / 60, 2),
+            "AP50_v>=0.3": coco_ap(coco, preds, visible)["AP50"] if visible else None,
+            "AP": coco_ap(coco, preds)["AP"],
+            "detection_rate_in_view": float(np.mean([o["detected"] for o in outcomes])) if outcomes else None,
+            "detection_rate_v>=0.3": float(np.mean([o["detected"] for o in seen])) if seen else None,
+            "lift_error_cm_median": 100 * float(np.median(lifts)) if lifts else None,
+            "eval_s": round(eval_s, 1)})
+    final = rows[-1]
+    for r in rows:
+        r["iteration_ratio"] = r["iteration"] / final["iteration"] if final["iteration"] else None
+        r["AP50_v>=0.3_minus_final"] = (r["AP50_v>=0.3"] - final["AP50_v>=0.3"]
+                                        if None not in (r["AP50_v>=0.3"], final["AP50_v>=0.3"]) else None)
+    return rows
 
 
 def plot_detection_rate(table: list[dict], params, path: Path) -> None:

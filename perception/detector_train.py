@@ -49,6 +49,10 @@ class TrainConfig:
     checkpoint_every_s: float = 300.0
     """Wall-clock seconds between mid-epoch checkpoints (last.pt is also written at every epoch end);
     0 writes one after every iteration. Bounds the training lost to a kill."""
+    snapshot_every_iters: int = 0
+    """Keep the weights every this many iterations (snapshots/iter<N>.pt: model, iteration, training seconds),
+    so that AP and the detection rate can be measured against iterations (benchmarks/detector_schedule.py);
+    0: none. The schedule is the run's own (a cosine's learning rate is still high in an early snapshot)."""
 
     def __post_init__(self) -> None:
         if self.optimizer not in ("adamw", "sgd"):
@@ -59,6 +63,8 @@ class TrainConfig:
             raise ValueError("epochs and batch_size must be >= 1")
         if not self.checkpoint_every_s >= 0:
             raise ValueError(f"checkpoint_every_s must be >= 0 seconds, got {self.checkpoint_every_s}")
+        if self.snapshot_every_iters < 0:
+            raise ValueError(f"snapshot_every_iters must be >= 0 iterations (0: none), got {self.snapshot_every_iters}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -158,6 +164,8 @@ def epoch_order(seed: int, epoch: int, n_images: int, batch_size: int, iters: in
 CHECKPOINT_NAME = "last.pt"
 PREVIOUS_CHECKPOINT_NAME = "last.prev.pt"
 """The checkpoint ``last.pt`` replaced, kept until the next one: a damaged ``last.pt`` costs one interval."""
+#: where TrainConfig.snapshot_every_iters keeps the weights, in the run folder
+SNAPSHOT_DIR = "snapshots"
 
 
 @dataclass(frozen=True)
@@ -282,6 +290,11 @@ def fit(model, cfg: TrainConfig, train, run_dir: str | Path, seed: int | None = 
             sums["loss"] = sums.get("loss", 0.0) + row["loss"]
             if log:
                 log(row)
+            if cfg.snapshot_every_iters and iteration % cfg.snapshot_every_iters == 0:
+                save_torch(run_dir / SNAPSHOT_DIR / f"iter{iteration:06d}.pt", {
+                    "model": model.state_dict(), "epoch": epoch, "iteration": iteration,
+                    "train_wall_s": wall_before + clock() - t0, "train_config": cfg.to_dict(),
+                    **(checkpoint_extra or {})})
             if epoch_iteration < ipe and clock() - last_save >= cfg.checkpoint_every_s:
                 save(epoch)
 

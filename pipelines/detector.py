@@ -38,6 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--checkpoint-every-s", type=float, default=None,
                    help="seconds between mid-epoch checkpoints (default: the preset's, 300); 0: every iteration")
+    p.add_argument("--snapshot-every", type=int, default=None, metavar="ITERS",
+                   help="keep the weights every ITERS iterations in snapshots/ (default none), for AP and the "
+                        "detection rate against iterations: benchmarks/detector_schedule.py")
     p.add_argument("--score-threshold", type=float, default=None)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--eval-only", action="store_true", help="skip training: evaluate last.pt")
@@ -47,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     return detector_stage(args.preset, seed=args.seed, dataset_root=args.dataset, out=args.out, threads=args.threads,
                           weights=args.weights, torchvision_coco=args.torchvision_coco, backbone=args.backbone,
                           input_scale=args.input_scale, epochs=args.epochs, checkpoint_every_s=args.checkpoint_every_s,
+                          snapshot_every=args.snapshot_every,
                           score_threshold=args.score_threshold, eval_only=args.eval_only,
                           device=args.device)
 

@@ -11,8 +11,8 @@ import torch
 from PIL import Image
 
 from perception.detector_stage import (
-    DETECTOR_PRESETS, DetectorSettingError, DetectorStageError, headline_metrics, resolve_detector_preset,
-    table_top_z, train_and_calibrate,
+    DETECTOR_PRESETS, DetectorSettingError, DetectorStageError, evaluate_snapshots, headline_metrics,
+    resolve_detector_preset, table_top_z, train_and_calibrate,
 )
 from perception.frcnn import DetectorModelConfig
 
@@ -61,6 +61,7 @@ def test_the_paper_preset_without_weights_trains_from_scratch_and_says_so():
     ({"input_scale": 0}, ("--input-scale 0", "integer >= 1")),
     ({"checkpoint_every_s": -5.0}, ("--checkpoint-every-s -5.0", "checkpoint_every_s must be >= 0")),
     ({"checkpoint_every_s": float("nan")}, ("--checkpoint-every-s nan", "checkpoint_every_s must be >= 0")),
+    ({"snapshot_every": -1}, ("--snapshot-every -1", "snapshot_every_iters must be >= 0")),
 ])
 def test_a_bad_override_names_the_flag_the_value_and_the_fix(overrides, names):
     with pytest.raises(DetectorSettingError) as e:
@@ -189,3 +190,28 @@ def test_an_empty_training_split_writes_nothing(toy_dataset, tmp_path):
         train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, root, MANIFEST, tmp_path / "det", 0,
                             preset_name="smoke")
     assert not (tmp_path / "det").exists()
+
+
+def test_snapshots_are_measured_against_iterations_and_the_last_row_is_the_stages_own_evaluation(toy_dataset,
+                                                                                                tmp_path):
+    from perception.coco_data import CocoCubeDataset
+
+    torch.set_num_threads(2)
+    cfg, out = resolve_detector_preset("smoke", epochs=1, snapshot_every=1, warn=None), tmp_path / "det"
+    assert cfg.train.snapshot_every_iters == 1
+    result = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, toy_dataset, MANIFEST, out, 0,
+                                 preset_name="smoke")
+    rows = evaluate_snapshots(out, CocoCubeDataset(toy_dataset, "val"), cfg.score_threshold,
+                              table_top_z(MANIFEST) + 0.03)
+    assert [(r["checkpoint"], r["iteration"]) for r in rows] == [
+        ("iter000001.pt", 1), ("iter000002.pt", 2), ("iter000003.pt", 3), ("last.pt", 3)]
+    assert [r["iteration_ratio"] for r in rows] == pytest.approx([1 / 3, 2 / 3, 1, 1])
+    # the last snapshot holds the final weights, and the final row is what the stage measured itself
+    assert {k: v for k, v in rows[2].items() if k not in ("checkpoint", "eval_s", "train_min")} == \
+        {k: v for k, v in rows[3].items() if k not in ("checkpoint", "eval_s", "train_min")}
+    assert rows[3]["AP50_v>=0.3"] == result["coco"]["v_at_least_0.3"]["AP50"]
+    assert rows[3]["AP"] == result["coco"]["overall"]["AP"]
+    in_view = [r for r in result["detection_vs_visibility"] if r["n"]]
+    assert rows[3]["detection_rate_in_view"] == pytest.approx(
+        sum(r["detection_rate"] * r["n"] for r in in_view) / sum(r["n"] for r in in_view))
+    assert rows[3]["AP50_v>=0.3_minus_final"] == 0

@@ -162,3 +162,28 @@ def test_checkpoint_interval_default_and_validation():
     assert TrainConfig().checkpoint_every_s == 300
     with pytest.raises(ValueError, match="checkpoint_every_s"):
         TrainConfig(checkpoint_every_s=-1)
+
+
+def test_snapshots_keep_the_weights_at_every_nth_iteration_and_do_not_change_training(toy_train, uninterrupted,
+                                                                                     tmp_path):
+    from dataclasses import replace
+
+    from perception.detector_train import SNAPSHOT_DIR
+    from perception.frcnn import FasterRCNNDetector
+
+    model_a, _, _ = uninterrupted
+    now = [0.0]
+    model = _model()
+    fit(model, replace(CFG, snapshot_every_iters=4), toy_train, tmp_path, SEED, checkpoint_extra=EXTRA,
+        log=lambda row: now.__setitem__(0, 10.0 * row["iteration"]), clock=lambda: now[0])
+    _assert_same_weights(model_a, model)  # the same run as without snapshots
+    snaps = sorted((tmp_path / SNAPSHOT_DIR).glob("*.pt"))
+    assert [p.name for p in snaps] == ["iter000004.pt", "iter000008.pt"]
+    s4, s8 = (torch.load(p, weights_only=True) for p in snaps)
+    assert (s4["iteration"], s4["epoch"], s4["train_wall_s"]) == (4, 0, 40.0)
+    assert (s8["iteration"], s8["epoch"], s8["train_wall_s"]) == (8, 1, 80.0)
+    assert not all(torch.equal(s4["model"][k], s8["model"][k]) for k in s4["model"])
+    det = FasterRCNNDetector.from_checkpoint(snaps[1])  # a snapshot loads as a detector
+    assert det.model.state_dict().keys() == model.state_dict().keys()
+    with pytest.raises(ValueError, match="snapshot_every_iters"):
+        TrainConfig(snapshot_every_iters=-1)
