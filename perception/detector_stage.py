@@ -93,9 +93,10 @@ def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None 
     torchvision .pth or detectron2 .pkl, or ``torchvision_coco``) make the model pretrained with torchvision's
     1024-wide box head (and a .pkl the detectron2 stem and pixel normalisation), none make it train from
     scratch with no heads-only epochs; ``input_scale`` (the 64 px image is resized to 64 * input_scale px inside
-    the network; the anchors scale with it); ``epochs``, ``checkpoint_every_s``, ``score_threshold``, ``snapshot_every`` (TrainConfig.snapshot_every_iters). The paper
-    preset without init weights trains from scratch: one line to ``warn``. Raises DetectorSettingError
-    naming the flag and value (an unknown preset or backbone, epochs < 1, a negative or NaN interval)."""
+    the network; the anchors scale with it); ``epochs``, ``checkpoint_every_s``, ``score_threshold``,
+    ``snapshot_every`` (TrainConfig.snapshot_every_iters). The paper preset without init weights trains from
+    scratch: one line to ``warn``. Raises DetectorSettingError naming the flag and value (an unknown preset or
+    backbone, epochs < 1, a negative or NaN interval, a negative snapshot interval)."""
     if preset not in DETECTOR_PRESETS:
         raise DetectorSettingError(
             f"--preset {preset}: unknown detector preset; choose one of {sorted(DETECTOR_PRESETS)}")
