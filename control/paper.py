@@ -331,6 +331,43 @@ def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "
     return [st.name for st in stages[:done]]
 
 
+def exported_cells(export: Path, tag: str = "") -> list[tuple[str, int]]:
+    """The (variant, seed) cells that ``export`` holds (rl/<variant>[+tag]/seed<k>/), in GRID's order."""
+    cells = []
+    for v in sorted(VARIANTS, key=lambda v: (GRID.index(v) if v in GRID else len(GRID), v)):
+        run = Path(export) / "rl" / run_name(v, tag)
+        if run.is_dir():
+            cells += [(v, int(d.name[4:])) for d in sorted(run.glob("seed*"), key=lambda d: int(d.name[4:]))
+                      if d.is_dir() and d.name[4:].isdigit()]
+    return cells
+
+
+def restore_export(export: Path, root: Path, tag: str = "", log: Callable[[str], None] = print) -> list[tuple[str, int]]:
+    """Put back under ``root`` everything that ``export`` (of `export_cell` and `record_cell`) holds, so that a
+    grid run in pieces, across checkouts, goes on where the last piece stopped and draws its products from all
+    of it: every cell's finished stages and policy (`restore_cell`; nothing over a run of ``root``'s own), its
+    real-detector eval.json where ``root`` has none (`evaluate_runs` then does not evaluate that policy again
+    and Table 1 counts it), and grid.json's cells that ``root``'s record lacks. Returns the export's cells."""
+    export, root = Path(export), Path(root)
+    cells = exported_cells(export, tag)
+    for v, s in cells:
+        if put_back := restore_cell(export, root, v, s, tag):
+            log(f"{v} seed {s}: stages {put_back} put back from {export}; not trained again")
+        rel = Path("eval") / run_name(v, tag) / f"seed{s}" / "eval.json"
+        if not (root / rel).exists():
+            _copy(export / rel, root / rel, [])
+    if (export / "grid.json").exists():
+        mine = root / "paper" / "grid.json"
+        record = json.loads(mine.read_text()) if mine.exists() else {"cells": []}
+        have = {(c["variant"], c["seed"]) for c in record.get("cells", [])}
+        theirs = [c for c in json.loads((export / "grid.json").read_text()).get("cells", [])
+                  if (c["variant"], c["seed"]) not in have]
+        if theirs:
+            record["cells"] = sorted(record.get("cells", []) + theirs, key=lambda c: (c["variant"], c["seed"]))
+            write_json(mine, record)
+    return cells
+
+
 def _has_run(dirs: list[Path]) -> bool:
     """Whether any of a cell's stage folders holds something (a run of the cell's own)."""
     return any(d.exists() and any(d.iterdir()) for d in dirs)
@@ -425,10 +462,12 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     cells one after the other here, 'ray' as Ray tasks of ``cpus_per_cell`` CPUs each (`control.grid`; a local
     Ray of ``ray_cpus`` CPUs, or RAY_ADDRESS's cluster), each retried ``retries`` times; each cell's time goes
     to <root>/paper/grid.json as it finishes (`record_cell`) and, with ``export``, its small results there and
-    after each of its stages (`train_cell`: a grid that is stopped keeps in ``export`` what finished), and what
-    ``export`` already holds of a cell (finished stages, their policy) is put back under ``root`` first and not
-    trained again (`restore_cell`: a grid goes on across checkouts that keep only ``export``). Raises control.grid.GridError naming the cells that failed (after the others
-    finished; nothing is evaluated then)."""
+    after each of its stages (`train_cell`: a grid that is stopped keeps in ``export`` what finished), and all
+    that ``export`` already holds (every cell's finished stages and policy, its evaluation, grid.json) is put back
+    under ``root`` first (`restore_export`): not trained or evaluated again, and Fig. 2, the claims, Table 1 and
+    grid.json cover the export's cells and seeds as well as the command's, so a grid goes on across checkouts
+    that keep only ``export``, one piece at a time. Raises control.grid.GridError naming the cells that failed
+    (after the others finished; nothing is evaluated then)."""
     from control.evaluation import EVAL_PRESETS, evaluate_runs, report
 
     root = Path(root)
@@ -436,6 +475,10 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     if unknown:
         raise ExperimentError(f"unknown variant(s) {unknown}; choose from {sorted(VARIANTS)}")
     out = root / "paper"
+    # what an earlier checkout trained, evaluated and exported is put back: not trained or evaluated again, and
+    # Fig. 2, the claims, Table 1 and grid.json are drawn from the whole export, not only from this command's cells
+    exported = restore_export(export, root, tag, log) if export is not None else []
+    drawn_seeds = sorted(set(seeds) | {s for _, s in exported})
     if train:
         cells = [Cell(v, s) for v in variants for s in seeds]
         # a Ray task logs through its own print (Ray forwards it); the local engine through ``log``
@@ -443,15 +486,6 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
                                     sim_detector=sim_detector, export=export,
                                     **({"log": log} if engine == "local" else {}))
         log(f"\n##### rl: {len(cells)} cells ({preset}, engine {engine})")
-        if export is not None:  # what an earlier checkout trained and exported is not trained again
-            from control.experiments import shared_stages
-
-            # the cells, and at their seeds the variants that can lend them stages (borrow_stages)
-            wanted = list(dict.fromkeys([(c.variant, c.seed) for c in cells] + [
-                (other, c.seed) for c in cells for other in VARIANTS if shared_stages(c.variant, other)]))
-            for v, s in wanted:
-                if put_back := restore_cell(export, root, v, s, tag):
-                    log(f"{v} seed {s}: stages {put_back} put back from {export}; not trained again")
 
         def landed(cell: Cell, entry: dict) -> None:
             record_cell(out / "grid.json", cell, entry, engine, cpus_per_cell)
@@ -471,8 +505,8 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         for name in ("table1.md", "table1.json"):
             write_bytes(out / name, (ev / name).read_bytes())
         eye_figure(ev, out)
-    figure2(preset, root, seeds, out, tag)
-    claims = judge_claims(root, seeds, tag)
+    figure2(preset, root, drawn_seeds, out, tag)
+    claims = judge_claims(root, drawn_seeds, tag)
     write_json(out / "claims.json", claims)
     write_text(out / "claims.md", claims_markdown(claims))
     log(f"\nTable 1: {out / 'table1.md'}\nFig. 2: {out / 'fig2.png'} (curves: {out / 'fig2_curves.csv'})\n"

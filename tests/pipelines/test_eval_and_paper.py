@@ -449,3 +449,34 @@ def test_every_stage_a_grid_variant_trains_is_read_by_table_1_fig_2_or_a_claim()
         last = experiments.VARIANTS[variant][1][-1].name
         assert variant in paper.EVALUATED or (variant, last) in drawn, (variant, last)
     assert experiments.VARIANTS["cam-static-absolute"][1] == experiments.VARIANTS["cam-static"][1][:1]
+
+
+def test_a_grid_run_in_pieces_draws_fig_2_the_claims_and_grid_json_from_its_whole_export(tmp_path, monkeypatch):
+    """A later piece of the grid (other variants or seeds, a new checkout) must not draw Fig. 2 and the claims
+    from its own cells alone, nor replace the export's grid.json with a record of only its cells."""
+    root, export = tmp_path / "root", tmp_path / "export"
+    ck = _checkpoint(tmp_path)
+    for seed in (0, 1):  # an earlier piece: cam-static seeds 0 and 1, finished, with their grid.json and evaluation
+        _exported_cell(export, "cam-static", seed, 2, ck)
+        (export / "eval" / "cam-static" / f"seed{seed}").mkdir(parents=True)
+        (export / "eval" / "cam-static" / f"seed{seed}" / "eval.json").write_text(json.dumps(
+            {"results": {"real": {"summary": {"success_rate": 0.6 + 0.1 * seed, "episodes": 10}}}}))
+    earlier = [{"variant": "cam-static", "seed": s, "wall_s": 60.0, "stages_wall_s": 60.0, "stages": []} for s in (0, 1)]
+    (export / "grid.json").write_text(json.dumps({"cells": earlier}))
+
+    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, export=None, log=print):
+        _stage_files(experiments.stage_dir(root, variant, seed, "static-nodistr"), 2, 2)
+        return [{"stage": "static-nodistr", "epochs": 2, "env_steps": 200, "wall_s": 60.0, "dir": "x"}]
+
+    monkeypatch.setattr(paper, "train_cell", fake_cell)
+    out = paper.run_paper("smoke", root, ["cam-static-absolute"], [0], evaluate=False, engine="local",
+                          log=lambda _: None, export=export)
+    with (out / "fig2_curves.csv").open() as f:
+        drawn = {(r["variant"], r["seeds"]) for r in csv.DictReader(f)}
+    assert ("cam-static", "2") in drawn and ("cam-static-absolute", "1") in drawn
+    claim = next(c for c in json.loads((out / "claims.json").read_text()) if c["b"] == "cam-static-absolute")
+    assert claim["per_seed"] == {"cam-static": [0.5, 0.5], "cam-static-absolute": [0.5]}
+    cells = {(c["variant"], c["seed"]) for c in json.loads((export / "grid.json").read_text())["cells"]}
+    assert cells == {("cam-static", 0), ("cam-static", 1), ("cam-static-absolute", 0)}
+    static = next(c for c in json.loads((out / "claims.json").read_text()) if c["b"] == "cam-static")
+    assert static["per_seed"]["cam-static"] == [0.6, 0.7]  # the exported evaluations, put back
