@@ -357,15 +357,22 @@ def restore_export(export: Path, root: Path, tag: str = "", log: Callable[[str],
         if not (root / rel).exists():
             _copy(export / rel, root / rel, [])
     if (export / "grid.json").exists():
-        mine = root / "paper" / "grid.json"
-        record = json.loads(mine.read_text()) if mine.exists() else {"cells": []}
-        have = {(c["variant"], c["seed"]) for c in record.get("cells", [])}
-        theirs = [c for c in json.loads((export / "grid.json").read_text()).get("cells", [])
-                  if (c["variant"], c["seed"]) not in have]
-        if theirs:
-            record["cells"] = sorted(record.get("cells", []) + theirs, key=lambda c: (c["variant"], c["seed"]))
-            write_json(mine, record)
+        _merge_cells(root / "paper" / "grid.json", json.loads((export / "grid.json").read_text()).get("cells", []),
+                     replace=False)
     return cells
+
+
+def _merge_cells(grid_json: Path, new: list[dict], replace: bool = True) -> None:
+    """``grid_json``'s record with the cell entries ``new``, sorted by (variant, seed): an entry of a cell the
+    record has replaces it (``replace``) or is dropped."""
+    record = json.loads(grid_json.read_text()) if grid_json.exists() else {"cells": []}
+    key = lambda c: (c["variant"], c["seed"])  # noqa: E731
+    have, incoming = {key(c) for c in record.get("cells", [])}, {key(c) for c in new}
+    kept = [c for c in record.get("cells", []) if not (replace and key(c) in incoming)]
+    added = [c for c in new if replace or key(c) not in have]
+    if added:
+        record["cells"] = sorted(kept + added, key=key)
+        write_json(grid_json, record)
 
 
 def _has_run(dirs: list[Path]) -> bool:
@@ -417,16 +424,12 @@ def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_
     grid resumed in another run keeps the cells of the earlier ones. ``wall_s``: this run's time on the cell
     (near 0 where its stages had finished before); ``stages_wall_s``: its stages' own clocks, which carry
     over resumes, i.e. what the cell cost in all (less the stages it took from another variant)."""
-    grid_json = Path(grid_json)
-    record = json.loads(grid_json.read_text()) if grid_json.exists() else {"cells": []}
-    cells = [c for c in record.get("cells", []) if (c["variant"], c["seed"]) != (cell.variant, cell.seed)]
     # train_cell's stage summaries; a stage another variant trained (borrow_stages) is that variant's time
     stages_wall = round(sum(st["wall_s"] for st in entry["result"] if "trained_by" not in st), 1)
-    cells.append({"variant": cell.variant, "seed": cell.seed, "wall_s": entry["wall_s"], "stages_wall_s": stages_wall,
-                  "engine": engine, "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                  "stages": entry["result"]})
-    record["cells"] = sorted(cells, key=lambda c: (c["variant"], c["seed"]))
-    write_json(grid_json, record)
+    _merge_cells(Path(grid_json), [{
+        "variant": cell.variant, "seed": cell.seed, "wall_s": entry["wall_s"], "stages_wall_s": stages_wall,
+        "engine": engine, "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "stages": entry["result"]}])
 
 
 def train_cell(variant: str, seed: int, *, preset: str, root: Path, tag: str = "", device: str = "auto",
