@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from control.evaluation import tabled_evaluations
 from control.experiments import VARIANTS, run_name, stage_dir
 
 MEASURES = {"real": "success with the real detector, distractor scenes (Table 1)",
@@ -87,10 +88,13 @@ def verdict(kind: str, ci: list[float], margin: float) -> str:
 
 
 def real_detector_rates(root: Path, run: str) -> tuple[np.ndarray, int]:
-    """Per-seed real-detector success of ``run`` (<root>/eval/<run>/seed*/eval.json) and the episodes in all."""
+    """Per-seed real-detector success of ``run`` (<root>/eval/<run>/seed*/eval.json, those Table 1 counts:
+    `tabled_evaluations`) and the episodes in all."""
     rates, episodes = [], 0
-    for path in sorted((Path(root) / "eval" / run).glob("seed*/eval.json")):
-        s = json.loads(path.read_text())["results"]["real"]["summary"]
+    for path, record in tabled_evaluations(Path(root) / "eval").items():
+        if path.parent.parent.name != run:
+            continue
+        s = record["results"]["real"]["summary"]
         rates.append(s["success_rate"])
         episodes += s["episodes"]
     return np.array(rates, float), episodes

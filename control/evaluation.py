@@ -16,6 +16,7 @@ settings is skipped. ``pipelines/eval_real_detector.py`` wires it to the command
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -196,8 +197,10 @@ def detectors_for(preset: str, detector_path: Path, threshold: float | None,
     calib = det_dir / "calibration.json"
     if calib.exists():
         dets["calibrated"] = SimulatedDetector(SimulatedDetectorParams.from_json(calib))
-    return dets, {"detector": repo_relative(detector_path), "score_threshold": threshold,
-                  "calibration": repo_relative(calib) if calib.exists() else None}
+    # the weights and the calibration by content: a detector retrained to the same path is another detector
+    return dets, {"detector": repo_relative(detector_path), "detector_weights": dets["real"].weights_sha256,
+                  "score_threshold": threshold, "calibration": repo_relative(calib) if calib.exists() else None,
+                  "calibration_sha256": hashlib.sha256(calib.read_bytes()).hexdigest() if calib.exists() else None}
 
 
 def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir: Path, log=print,
@@ -320,12 +323,32 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
             result = evaluate_policy(ck, detectors, cfg, out, log, progress, device)
             result["policy"]["run"] = name
             write_json(done, {**result, "settings": settings, **run_info()}, indent=1)
-    evals = [json.loads(p.read_text()) for p in sorted(out_root.glob("*/seed*/eval.json"))]
-    evals = [e for e in evals if e["settings"] == settings]
+    found = {p: json.loads(p.read_text()) for p in sorted(out_root.glob("*/seed*/eval.json"))}
+    other = [p for p, e in found.items() if e["settings"] != settings]
+    if other:
+        log(f"{len(other)} evaluation(s) made with other settings (detector weights, threshold, calibration or "
+            f"episodes) left out of the table: " + ", ".join(str(p.parent.relative_to(out_root)) for p in other)
+            + f"; to count them, evaluate them with this detector: `make eval-real-detector PRESET={preset} "
+            f"VARIANTS=\"{' '.join(sorted({p.parent.parent.name for p in other}))}\" "
+            f"SEEDS=\"{' '.join(sorted({p.parent.name[4:] for p in other}))}\"`")
+    evals = [e for p, e in found.items() if p not in other]
     agg = aggregate(evals)
     write_json(out_root / "table1.json", {"settings": settings, "rows": agg}, indent=1)
     write_text(out_root / "table1.md", table_markdown(agg, cfg.episodes))
     return agg
+
+
+def tabled_evaluations(out_root: Path) -> dict[Path, dict]:
+    """The eval.json records under ``out_root`` (<root>/eval) that its table1.json counts: those made with the
+    table's settings (detector weights, threshold, calibration, episodes), so that the claims and the eye figure
+    read the same evaluations as Table 1; all of them where no table was written yet."""
+    out_root = Path(out_root)
+    found = {p: json.loads(p.read_text()) for p in sorted(out_root.glob("*/seed*/eval.json"))}
+    table = out_root / "table1.json"
+    if not table.exists():
+        return found
+    settings = json.loads(table.read_text())["settings"]
+    return {p: e for p, e in found.items() if e["settings"] == settings}
 
 
 def report(out_root: Path) -> str:

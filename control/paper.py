@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from control.claims import claims_markdown, judge_claims
+from control.evaluation import tabled_evaluations
 from control.experiments import VARIANTS, ExperimentError, run_name, stage_dir
 from control.grid import Cell, run_cells
 from data.io import save_torch, write_bytes, write_json, write_text
@@ -143,10 +144,10 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
 
     eval_root = Path(eval_root)
     rows = []
-    for run_dir in sorted(p for p in eval_root.iterdir() if p.is_dir()) if eval_root.exists() else []:
-        episodes = []
-        for path in sorted(run_dir.glob("seed*/eval.json")):
-            episodes += json.loads(path.read_text())["results"].get(mode, {}).get("episodes", [])
+    per_run: dict[str, list[dict]] = {}
+    for path, record in tabled_evaluations(eval_root).items():  # the evaluations Table 1 counts
+        per_run.setdefault(path.parent.parent.name, []).extend(record["results"].get(mode, {}).get("episodes", []))
+    for run, episodes in per_run.items():
         episodes = [e for e in episodes if "camera_displacement_m" in e]
         if not episodes:
             continue
@@ -157,7 +158,7 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
         for b in range(len(EYE_BINS) - 1):
             m = which == b
             if m.any():
-                rows.append({"run": run_dir.name, "occlusion_lo": EYE_BINS[b], "occlusion_hi": EYE_BINS[b + 1],
+                rows.append({"run": run, "occlusion_lo": EYE_BINS[b], "occlusion_hi": EYE_BINS[b + 1],
                              "episodes": int(m.sum()), "camera_moved_cm": round(float(moved[m].mean()), 2),
                              "success": round(float(success[m].mean()), 3)})
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))

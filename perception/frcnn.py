@@ -7,6 +7,7 @@ anchors are sized for a cube about 11 px wide at 64 px (original: 4 / 8 / 16 px 
 
 from __future__ import annotations
 
+import hashlib
 import pickle
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -304,14 +305,28 @@ def images_to_tensors(images: np.ndarray | list[np.ndarray]) -> list[torch.Tenso
     return [torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float().div_(255.0) for im in images]
 
 
+def weights_fingerprint(state: dict[str, torch.Tensor]) -> str:
+    """The SHA-256 of a state dict's names, dtypes, shapes and values (not of the file holding it): the same
+    weights give the same fingerprint whatever wrote them, so an evaluation record can say which detector it
+    measured even where a retrained one took the same path."""
+    h = hashlib.sha256()
+    for name in sorted(state):
+        t = state[name].detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
 class FasterRCNNDetector:
     """The real detector behind the Detector protocol: the top-scoring box if its score is at
-    least ``score_threshold`` (original 0.98), else a miss."""
+    least ``score_threshold`` (original 0.98), else a miss. ``weights_sha256``: `weights_fingerprint` of its
+    weights."""
 
     def __init__(self, model: FasterRCNN, config: DetectorModelConfig, score_threshold: float = 0.98,
                  device: str | torch.device = "cpu"):
         if not 0 <= score_threshold <= 1:
             raise ValueError(f"score_threshold must be in [0, 1], got {score_threshold}")
+        self.weights_sha256 = weights_fingerprint(model.state_dict())
         self.model = model.to(device).eval()
         self.config = config
         self.score_threshold = score_threshold

@@ -12,7 +12,10 @@ Writes artifacts/<preset>/eval/<variant>/seed<k>/eval.json (per-episode records 
 videos of the first episodes (the policy's 64x64 view with the detector's box, next to an overview
 with the camera's moves as arrows, paper Fig. 4), and the aggregated table over seeds
 artifacts/<preset>/eval/table1.{md,json}. A (variant, seed) already evaluated on the same checkpoint,
-detector and settings is skipped. The evaluation itself is `control.evaluation`.
+detector and settings is skipped; the detector is named by its weights (a SHA-256 of its state dict), so a
+detector retrained to the same last.pt evaluates every policy again, and the table counts only the
+evaluations of one detector and settings (it names those it leaves out). The evaluation itself is
+`control.evaluation`.
 """
 
 from __future__ import annotations

@@ -223,6 +223,61 @@ def test_real_detector_evaluation_gives_identical_episode_records_on_two_runs(tm
     assert runs[0]["policy"]["trained_with_sim_detector"] == {"choice": "paper", "file": None}
 
 
+def _write_detector(path, seed):
+    """A smoke-sized detector checkpoint as `make detector` writes it (untrained weights drawn from ``seed``)."""
+    from perception.frcnn import DetectorModelConfig, build_model
+
+    torch.manual_seed(seed)
+    cfg = DetectorModelConfig(backbone="resnet18", input_scale=1, box_head_dim=64)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"model": build_model(cfg).state_dict(), "model_config": cfg.to_dict()}, path)
+
+
+def test_a_detector_retrained_in_place_evaluates_the_policies_again_and_table_1_counts_only_its_evaluations(tmp_path):
+    """The eval record names the detector by its weights, not only by its path: after `make detector` writes
+    other weights to the same last.pt (retrained, another session's run), an evaluation of the old weights is
+    neither taken as done nor averaged into Table 1 beside the new one."""
+    torch.set_num_threads(2)
+    root = tmp_path / "smoke"
+    run_dir = experiments.stage_dir(root, "cam-static", 0, "distractors")
+    _, stages = experiments.VARIANTS["cam-static"]
+    trainer, _ = experiments.build_stage("cam-static", stages[-1], experiments.PRESET_CONFIGS["smoke"], 0, run_dir, {})
+    trainer.save()
+    det = root / "detector" / "last.pt"
+    cfg = ev.EvalConfig(episodes=1, videos=0, score_threshold=0.5)
+    lines = []
+    _write_detector(det, seed=0)
+    ev.evaluate_runs("smoke", root, ["cam-static"], [0], cfg, log=lines.append, device="cpu")
+    first = json.loads((root / "eval/cam-static/seed0/eval.json").read_text())["settings"]
+    lines.clear()
+    ev.evaluate_runs("smoke", root, ["cam-static"], [0], cfg, log=lines.append, device="cpu")
+    assert any("already evaluated" in x for x in lines)  # the same weights: nothing to do
+    _write_detector(det, seed=1)  # other weights, the same path
+    lines.clear()
+    ev.evaluate_runs("smoke", root, ["cam-static"], [0], cfg, log=lines.append, device="cpu")
+    assert not any("already evaluated" in x for x in lines)
+    second = json.loads((root / "eval/cam-static/seed0/eval.json").read_text())["settings"]
+    assert second["detector"] == first["detector"] and second["detector_weights"] != first["detector_weights"]
+    table = json.loads((root / "eval/table1.json").read_text())
+    assert table["settings"]["detector_weights"] == second["detector_weights"]
+    # an evaluation of the other weights (kept from an earlier checkout) is left out of the table, and the log says so
+    old = root / "eval/cam-static/seed1/eval.json"
+    old.parent.mkdir(parents=True)
+    record = json.loads((root / "eval/cam-static/seed0/eval.json").read_text())
+    record["policy"]["seed"] = 1
+    old.write_text(json.dumps({**record, "settings": first}))
+    lines.clear()
+    ev.evaluate_runs("smoke", root, ["cam-static"], [0], cfg, log=lines.append, device="cpu")
+    assert json.loads((root / "eval/table1.json").read_text())["rows"]["cam-static"]["seeds"] == [0]
+    assert any("left out of the table" in x and "cam-static/seed1" in x for x in lines)
+    # the claims and the eye figure read the evaluations Table 1 counts, not every eval.json of the folder
+    from control.claims import real_detector_rates
+
+    rates, episodes = real_detector_rates(root, "cam-static")
+    assert len(rates) == 1 and episodes == 1
+    assert sum(r["episodes"] for r in paper.eye_figure(root / "eval", tmp_path / "eye")) == 1
+
+
 def test_an_exported_policy_loads_through_load_policy_and_acts_as_the_checkpoint(tmp_path, monkeypatch):
     """paper --export writes policy.pt without optimiser state or RNG streams; load_policy takes it and
     the policy acts exactly as the stage's checkpoint does. A committed first-wave policy loads too."""
