@@ -323,7 +323,7 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
             result = evaluate_policy(ck, detectors, cfg, out, log, progress, device)
             result["policy"]["run"] = name
             write_json(done, {**result, "settings": settings, **run_info()}, indent=1)
-    found = {p: json.loads(p.read_text()) for p in sorted(out_root.glob("*/seed*/eval.json"))}
+    found = _eval_records(out_root)
     other = [p for p, e in found.items() if e["settings"] != settings]
     if other:
         log(f"{len(other)} evaluation(s) made with other settings (detector weights, threshold, calibration or "
@@ -338,13 +338,16 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
     return agg
 
 
+def _eval_records(out_root: Path) -> dict[Path, dict]:
+    return {p: json.loads(p.read_text()) for p in sorted(Path(out_root).glob("*/seed*/eval.json"))}
+
+
 def tabled_evaluations(out_root: Path) -> dict[Path, dict]:
     """The eval.json records under ``out_root`` (<root>/eval) that its table1.json counts: those made with the
     table's settings (detector weights, threshold, calibration, episodes), so that the claims and the eye figure
     read the same evaluations as Table 1; all of them where no table was written yet."""
-    out_root = Path(out_root)
-    found = {p: json.loads(p.read_text()) for p in sorted(out_root.glob("*/seed*/eval.json"))}
-    table = out_root / "table1.json"
+    found = _eval_records(out_root)
+    table = Path(out_root) / "table1.json"
     if not table.exists():
         return found
     settings = json.loads(table.read_text())["settings"]
