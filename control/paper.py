@@ -41,7 +41,7 @@ FIG2 = {
         ("static", "cam-static", ("static-nodistr",)),
         ("static, absolute", "cam-static-absolute", ("static-nodistr",)),
         ("static, image only", "cam-static-image", ("static-nodistr",)),
-        ("active + abstr", "cam-active-abstr-nopretrain", ("active-nodistr",)),
+        ("active + abstr, no pretraining", "cam-active-abstr-nopretrain", ("active-nodistr",)),
         ("active + abstr, pretrained static", "cam-active-abstr", ("static-nodistr", "active-nodistr")),
         ("active + abstr, pretrained moving camera (ours)", "cam-active-abstr-randpre", ("random-nodistr", "active-nodistr")),
     ),
