@@ -328,14 +328,28 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
     if other:
         log(f"{len(other)} evaluation(s) made with other settings (detector weights, threshold, calibration or "
             f"episodes) left out of the table: " + ", ".join(str(p.parent.relative_to(out_root)) for p in other)
-            + f"; to count them, evaluate them with this detector: `make eval-real-detector PRESET={preset} "
-            f"VARIANTS=\"{' '.join(sorted({p.parent.parent.name for p in other}))}\" "
-            f"SEEDS=\"{' '.join(sorted({p.parent.name[4:] for p in other}))}\"`")
+            + "; to count them, evaluate them with this detector: "
+            + "; ".join(f"`{c}`" for c in _reevaluation_commands(preset, [found[p] for p in other])))
     evals = [e for p, e in found.items() if p not in other]
     agg = aggregate(evals)
     write_json(out_root / "table1.json", {"settings": settings, "rows": agg}, indent=1)
     write_text(out_root / "table1.md", table_markdown(agg, cfg.episodes))
     return agg
+
+
+def _reevaluation_commands(preset: str, records: list[dict]) -> list[str]:
+    """The `make eval-real-detector` commands that evaluate the policies of ``records`` (eval.json contents)
+    again: one per tag (a tagged run's folder is ``<variant>+<tag>``, which VARIANTS= does not take)."""
+    by_tag: dict[str, tuple[set, set]] = {}
+    for r in records:
+        run = r["policy"].get("run", r["policy"]["variant"])
+        tag = run.split("+", 1)[1] if "+" in run else ""
+        variants, seeds = by_tag.setdefault(tag, (set(), set()))
+        variants.add(r["policy"]["variant"])
+        seeds.add(int(r["policy"]["seed"]))
+    return [f"make eval-real-detector PRESET={preset} VARIANTS=\"{' '.join(sorted(v))}\" "
+            f"SEEDS=\"{' '.join(str(k) for k in sorted(s))}\"" + (f" ARGS='--tag {tag}'" if tag else "")
+            for tag, (v, s) in sorted(by_tag.items())]
 
 
 def _eval_records(out_root: Path) -> dict[Path, dict]:

@@ -270,6 +270,17 @@ def test_a_detector_retrained_in_place_evaluates_the_policies_again_and_table_1_
     ev.evaluate_runs("smoke", root, ["cam-static"], [0], cfg, log=lines.append, device="cpu")
     assert json.loads((root / "eval/table1.json").read_text())["rows"]["cam-static"]["seeds"] == [0]
     assert any("left out of the table" in x and "cam-static/seed1" in x for x in lines)
+    hint = next(x for x in lines if "left out of the table" in x)
+    assert 'make eval-real-detector PRESET=smoke VARIANTS="cam-static" SEEDS="1"`' in hint
+    # a tagged run's folder is <variant>+<tag>: the command names the variant and passes the tag
+    tagged = root / "eval/cam-static+abl/seed2/eval.json"
+    tagged.parent.mkdir(parents=True)
+    tagged.write_text(json.dumps({**record, "policy": {**record["policy"], "seed": 2, "run": "cam-static+abl"},
+                                  "settings": first}))
+    lines.clear()
+    ev.evaluate_runs("smoke", root, ["cam-static"], [0], cfg, log=lines.append, device="cpu")
+    hint = next(x for x in lines if "left out of the table" in x)
+    assert "VARIANTS=\"cam-static\" SEEDS=\"2\" ARGS='--tag abl'`" in hint and "cam-static+abl\"" not in hint
     # the claims and the eye figure read the evaluations Table 1 counts, not every eval.json of the folder
     from control.claims import real_detector_rates
 
