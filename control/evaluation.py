@@ -264,6 +264,8 @@ def aggregate(evals: list[dict]) -> dict:
 
 
 def table_markdown(agg: dict, episodes: int) -> str:
+    from control.experiments import split_run_name
+
     def cell(m):
         if m is None:
             return "-"
@@ -276,7 +278,7 @@ def table_markdown(agg: dict, episodes: int) -> str:
     order = [v for v in PAPER_TABLE1 if v in agg] + sorted(v for v in agg if v not in PAPER_TABLE1)
     for v in order:
         a = agg[v]
-        base, _, tag = v.partition("+")
+        base, tag = split_run_name(v)
         paper = PAPER_TABLE1.get(base)
         name = ROW_NAMES.get(base, base) + (f" (+{tag})" if tag else "")
         lines.append(f"| {name} | {len(a['seeds'])} | {cell(a.get('real'))} | {cell(a.get('simulated'))} | "
@@ -340,12 +342,13 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
 def _reevaluation_commands(preset: str, records: list[dict]) -> list[str]:
     """The `make eval-real-detector` commands that evaluate the policies of ``records`` (eval.json contents)
     again: one per tag (a tagged run's folder is ``<variant>+<tag>``, which VARIANTS= does not take)."""
+    from control.experiments import split_run_name
+
     by_tag: dict[str, tuple[set, set]] = {}
     for r in records:
-        run = r["policy"].get("run", r["policy"]["variant"])
-        tag = run.split("+", 1)[1] if "+" in run else ""
+        variant, tag = split_run_name(r["policy"].get("run", r["policy"]["variant"]))
         variants, seeds = by_tag.setdefault(tag, (set(), set()))
-        variants.add(r["policy"]["variant"])
+        variants.add(variant)
         seeds.add(int(r["policy"]["seed"]))
     return [f"make eval-real-detector PRESET={preset} VARIANTS=\"{' '.join(sorted(v))}\" "
             f"SEEDS=\"{' '.join(str(k) for k in sorted(s))}\"" + (f" ARGS='--tag {tag}'" if tag else "")

@@ -374,6 +374,12 @@ def run_name(variant: str, tag: str = "") -> str:
     return f"{variant}+{tag}" if tag else variant
 
 
+def split_run_name(run: str) -> tuple[str, str]:
+    """(variant, tag) of a `run_name` (tag '' for an untagged run)."""
+    variant, _, tag = run.partition("+")
+    return variant, tag
+
+
 def stage_dir(root: Path, variant: str, seed: int, stage: str, tag: str = "") -> Path:
     """<root>/rl/<variant>[+<tag>]/seed<k>/<stage>, ``root`` a preset's artifacts folder (artifacts/<preset>)."""
     return Path(root) / "rl" / run_name(variant, tag) / f"seed{seed}" / stage
