@@ -1,14 +1,16 @@
-"""Paired comparison of two real-detector evaluations of the same policies on the same scenes (cam-active-abstr
-seeds 0-2): episode by episode, the detector of BASE_EVAL_ROOT against the one of OTHER_EVAL_ROOT.
+"""Paired comparison of two real-detector evaluations of the same policies on the same scenes (cam-active-abstr,
+every seed OTHER_EVAL_ROOT has): episode by episode, the detector of BASE_EVAL_ROOT against the one of OTHER_EVAL_ROOT.
 
     python results/detector_cpu/schedule_study/compare_paired.py results/cpu/grid/eval \
         results/detector_cpu/schedule_study/policies_iter500 > .../paired_vs_iter1500.txt
 """
 import json, sys
+from pathlib import Path
 import numpy as np
 base_root, snap_root = sys.argv[1], sys.argv[2]
 rows = []
-for seed in (0, 1, 2):
+seeds = sorted(int(d.name[4:]) for d in Path(snap_root, "cam-active-abstr").glob("seed*"))
+for seed in seeds:
     b = json.load(open(f"{base_root}/cam-active-abstr/seed{seed}/eval.json"))["results"]["real"]
     s = json.load(open(f"{snap_root}/cam-active-abstr/seed{seed}/eval.json"))["results"]["real"]
     be, se = b["episodes"], s["episodes"]
@@ -22,6 +24,6 @@ bs = np.concatenate([r[0] for r in rows]); ss = np.concatenate([r[1] for r in ro
 d = ss - bs
 rng = np.random.default_rng(0)
 boot = [d[rng.integers(0, len(d), len(d))].mean() for _ in range(10000)]
-print(f"all 300 episodes: final {bs.mean():.3f} snapshot {ss.mean():.3f}; paired difference {d.mean():+.3f} "
+print(f"all {len(d)} episodes: final {bs.mean():.3f} snapshot {ss.mean():.3f}; paired difference {d.mean():+.3f} "
       f"[{np.percentile(boot, 2.5):+.3f}, {np.percentile(boot, 97.5):+.3f}] (95 % paired bootstrap over episodes); "
       f"won/lost {int((d>0).sum())}/{int((d<0).sum())}")
