@@ -1,13 +1,16 @@
 """Paired comparison of two real-detector evaluations of the same policies on the same scenes (cam-active-abstr,
 every seed OTHER_EVAL_ROOT has): episode by episode, the detector of BASE_EVAL_ROOT against the one of OTHER_EVAL_ROOT.
+The rows call them BASE_LABEL and OTHER_LABEL (default: final, snapshot).
 
     python results/detector_cpu/schedule_study/compare_paired.py results/cpu/grid/eval \
         results/detector_cpu/schedule_study/policies_iter500 > .../paired_vs_iter1500.txt
+    python results/detector_cpu/schedule_study/compare_paired.py BASE_EVAL_ROOT OTHER_EVAL_ROOT BASE_LABEL OTHER_LABEL
 """
 import json, sys
 from pathlib import Path
 import numpy as np
 base_root, snap_root = sys.argv[1], sys.argv[2]
+base_name, other_name = (sys.argv[3], sys.argv[4]) if len(sys.argv) > 4 else ("final", "snapshot")
 rows = []
 seeds = sorted(int(d.name[4:]) for d in Path(snap_root, "cam-active-abstr").glob("seed*"))
 for seed in seeds:
@@ -16,14 +19,14 @@ for seed in seeds:
     be, se = b["episodes"], s["episodes"]
     assert [e["seed"] for e in be] == [e["seed"] for e in se]
     bs, ss = np.array([e["success"] for e in be], float), np.array([e["success"] for e in se], float)
-    print(f"seed {seed}: success final {bs.mean():.2f} snapshot {ss.mean():.2f}; detection rate {b['summary']['detection_rate']:.3f} vs {s['summary']['detection_rate']:.3f}; "
+    print(f"seed {seed}: success {base_name} {bs.mean():.2f} {other_name} {ss.mean():.2f}; detection rate {b['summary']['detection_rate']:.3f} vs {s['summary']['detection_rate']:.3f}; "
           f"estimate error {100*b['summary']['estimate_error_m']:.2f} vs {100*s['summary']['estimate_error_m']:.2f} cm; "
-          f"episodes won/lost by the snapshot {int(((ss==1)&(bs==0)).sum())}/{int(((ss==0)&(bs==1)).sum())}")
+          f"episodes won/lost by the {other_name} {int(((ss==1)&(bs==0)).sum())}/{int(((ss==0)&(bs==1)).sum())}")
     rows.append((bs, ss))
 bs = np.concatenate([r[0] for r in rows]); ss = np.concatenate([r[1] for r in rows])
 d = ss - bs
 rng = np.random.default_rng(0)
 boot = [d[rng.integers(0, len(d), len(d))].mean() for _ in range(10000)]
-print(f"all {len(d)} episodes: final {bs.mean():.3f} snapshot {ss.mean():.3f}; paired difference {d.mean():+.3f} "
+print(f"all {len(d)} episodes: {base_name} {bs.mean():.3f} {other_name} {ss.mean():.3f}; paired difference {d.mean():+.3f} "
       f"[{np.percentile(boot, 2.5):+.3f}, {np.percentile(boot, 97.5):+.3f}] (95 % paired bootstrap over episodes); "
       f"won/lost {int((d>0).sum())}/{int((d<0).sum())}")
