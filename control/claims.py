@@ -1,8 +1,11 @@
 """The paper's claims, each judged from our runs with a two-sample test over seeds (each seed one policy).
 
 A claim compares two runs on one measure: the real-detector success in distractor scenes (Table 1,
-`control.evaluation`'s eval.json per policy) or the success at the end of the first, no-distractor stage
-(Fig. 2a, the last row of that stage's progress.csv). The difference of the two means gets a 95 % Welch
+`control.evaluation`'s eval.json per policy); the success at the end of the first, no-distractor stage
+(Fig. 2a, the last row of that stage's progress.csv); or how fast that stage learns, the mean of its
+per-epoch evaluations (the area under Fig. 2a's curve: the paper's "object-centric ... leads to faster
+learning", Sec. 3, which the end of the stage, where both runs have learned, does not see). A first stage
+that has not run all its epochs is left out. The difference of the two means gets a 95 % Welch
 confidence interval over seeds; its standard error is never taken below the binomial one of the pooled
 episodes, so two seeds that happen to agree do not make a certain difference. With ``margin`` the smallest
 difference that counts (default 5 points):
@@ -29,7 +32,9 @@ from control.evaluation import tabled_evaluations
 from control.experiments import VARIANTS, run_name, stage_dir
 
 MEASURES = {"real": "success with the real detector, distractor scenes (Table 1)",
-            "first-stage": "success at the end of the no-distractor stage (Fig. 2a, simulated detector)"}
+            "first-stage": "success at the end of the no-distractor stage (Fig. 2a, simulated detector)",
+            "first-stage-curve": "mean success over the no-distractor stage's per-epoch evaluations (the area "
+                                 "under Fig. 2a's curve: learning speed; simulated detector)"}
 
 
 @dataclass(frozen=True)
@@ -49,7 +54,8 @@ CLAIMS = (
     Claim("the visibility reward does not help", "cam-active-abstr-vis", "cam-active-abstr", kind="no-gain"),
     Claim("the curriculum is needed (curriculum beats training in distractor scenes from scratch)",
           "cam-active-abstr", "cam-active-abstr-scratch"),
-    Claim("object-centric hand input beats absolute", "cam-static", "cam-static-absolute", measure="first-stage"),
+    Claim("object-centric hand input learns faster than absolute", "cam-static", "cam-static-absolute",
+          measure="first-stage-curve"),
     Claim("the frame alone (no detector estimate) fails", "cam-static", "cam-static-image", measure="first-stage"),
 )
 
@@ -100,8 +106,11 @@ def real_detector_rates(root: Path, run: str) -> tuple[np.ndarray, int]:
     return np.array(rates, float), episodes
 
 
-def first_stage_rates(root: Path, variant: str, seeds: list[int], tag: str = "") -> tuple[np.ndarray, int]:
-    """Per-seed success at the end of ``variant``'s first stage (last progress.csv row) and its episodes."""
+def first_stage_rates(root: Path, variant: str, seeds: list[int], tag: str = "",
+                      curve: bool = False) -> tuple[np.ndarray, int]:
+    """Per-seed success of ``variant``'s first stage and the episodes behind it: at its end (the last
+    progress.csv row) or, with ``curve``, the mean over all its epochs' evaluations. Seeds whose stage has not
+    run the epochs its config asks for are left out."""
     first = VARIANTS[variant][1][0].name
     rates, episodes = [], 0
     for seed in seeds:
@@ -110,9 +119,12 @@ def first_stage_rates(root: Path, variant: str, seeds: list[int], tag: str = "")
             continue
         with (run / "progress.csv").open() as f:
             rows = list(csv.DictReader(f))
-        if rows:
-            rates.append(float(rows[-1]["eval_success_rate"]))
-            episodes += int(json.loads((run / "config.json").read_text())["loop"]["eval_episodes"])
+        loop = json.loads((run / "config.json").read_text())["loop"]
+        if not rows or len(rows) < int(loop.get("epochs", len(rows))):
+            continue
+        per_epoch = [float(r["eval_success_rate"]) for r in rows]
+        rates.append(float(np.mean(per_epoch)) if curve else per_epoch[-1])
+        episodes += int(loop["eval_episodes"]) * (len(rows) if curve else 1)
     return np.array(rates, float), episodes
 
 
@@ -124,8 +136,10 @@ def judge_claims(root: Path, seeds: list[int], tag: str = "", margin: float = 0.
     for c in claims:
         rates = {}
         for v in (c.a, c.b):
+            if c.measure not in MEASURES:
+                raise ValueError(f"measure must be one of {sorted(MEASURES)}, got {c.measure!r}")
             rates[v] = (real_detector_rates(root, run_name(v, tag)) if c.measure == "real"
-                        else first_stage_rates(root, v, seeds, tag))
+                        else first_stage_rates(root, v, seeds, tag, curve=c.measure == "first-stage-curve"))
         row = {**asdict(c), "measure_text": MEASURES[c.measure],
                "per_seed": {v: r.tolist() for v, (r, _) in rates.items()}}
         (ra, na), (rb, nb) = rates[c.a], rates[c.b]

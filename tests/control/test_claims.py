@@ -43,11 +43,11 @@ def _eval(root, run, seed, rate, episodes=100):
     path.write_text(json.dumps({"results": {"real": {"summary": {"success_rate": rate, "episodes": episodes}}}}))
 
 
-def _first_stage(root, variant, seed, rates, episodes=100):
+def _first_stage(root, variant, seed, rates, episodes=100, epochs=None):
     run = root / "rl" / variant / f"seed{seed}" / "static-nodistr"
     run.mkdir(parents=True)
     (run / "progress.csv").write_text("epoch,eval_success_rate\n" + "".join(f"{i + 1},{r}\n" for i, r in enumerate(rates)))
-    (run / "config.json").write_text(json.dumps({"loop": {"eval_episodes": episodes}}))
+    (run / "config.json").write_text(json.dumps({"loop": {"eval_episodes": episodes, "epochs": epochs or len(rates)}}))
 
 
 def test_claims_are_judged_from_the_runs_and_missing_runs_are_named(tmp_path):
@@ -56,7 +56,8 @@ def test_claims_are_judged_from_the_runs_and_missing_runs_are_named(tmp_path):
         _eval(tmp_path, "cam-static", seed, lo)
         _eval(tmp_path, "cam-active-abstr-vis", seed, hi - 0.04)
         _first_stage(tmp_path, "cam-static", seed, [0.2, 0.9])
-        _first_stage(tmp_path, "cam-static-absolute", seed, [0.1, 0.92 - 0.01 * seed])
+        _first_stage(tmp_path, "cam-static-absolute", seed, [0.25, 0.92 - 0.01 * seed])
+        _first_stage(tmp_path, "cam-static-image", seed, [0.0, 0.91 - 0.01 * seed])
     _eval(tmp_path, "cam-random", 0, 0.4)  # one seed only
     rows = {r["text"]: r for r in judge_claims(tmp_path, [0, 1, 2])}
     assert rows[claims.CLAIMS[0].text]["verdict"] == "supported"  # active 72 vs static 52
@@ -64,10 +65,46 @@ def test_claims_are_judged_from_the_runs_and_missing_runs_are_named(tmp_path):
     assert rows[claims.CLAIMS[2].text]["missing"] == ["cam-random"]
     vis = rows["the visibility reward does not help"]
     assert vis["kind"] == "no-gain" and vis["verdict"] == "supported" and vis["ci"][1] < 0.05
-    absolute = rows["object-centric hand input beats absolute"]  # 0.90 vs 0.91: no advantage
-    assert absolute["per_seed"]["cam-static"] == [0.9, 0.9, 0.9] and absolute["verdict"] == "not supported"
+    frame = rows["the frame alone (no detector estimate) fails"]  # the end of the stage: 0.90 vs 0.90 on average
+    assert frame["measure"] == "first-stage" and frame["per_seed"]["cam-static"] == [0.9, 0.9, 0.9]
+    assert frame["verdict"] == "not supported"
+    absolute = rows["object-centric hand input learns faster than absolute"]  # absolute as fast or faster
+    assert absolute["per_seed"]["cam-static"] == pytest.approx([0.55] * 3) and absolute["verdict"] == "not supported"
     table = claims.claims_markdown(list(rows.values()))
     assert "**supported**" in table and "fewer than 2 seeds (cam-random: 1)" in table
+
+
+def test_learning_speed_is_the_mean_of_the_first_stages_epochs_not_its_end(tmp_path):
+    """The paper's object-centric claim is about learning faster (Sec. 3, Fig. 2a): two runs that both end at
+    0.9 but one reaching it epochs earlier differ on it; the binomial floor counts every epoch's episodes."""
+    for seed in (0, 1, 2):
+        _first_stage(tmp_path, "cam-static", seed, [0.3 + 0.02 * seed, 0.8, 0.9, 0.9])
+        _first_stage(tmp_path, "cam-static-absolute", seed, [0.0, 0.2 + 0.02 * seed, 0.6, 0.9])
+    row = next(r for r in judge_claims(tmp_path, [0, 1, 2]) if r["b"] == "cam-static-absolute")
+    assert row["measure"] == "first-stage-curve"
+    assert row["per_seed"]["cam-static"] == pytest.approx([0.725, 0.73, 0.735])
+    assert row["diff"] == pytest.approx(0.725 - 0.425) and row["verdict"] == "supported"
+    end = judge_claims(tmp_path, [0, 1, 2], claims=(Claim("end", "cam-static", "cam-static-absolute", "first-stage"),))
+    assert end[0]["diff"] == pytest.approx(0.0) and end[0]["verdict"] == "not supported"
+    pa, pb = row["mean_a"], row["mean_b"]  # seeds that agree: the 3 x 4 x 100 episodes per run bound the error
+    assert row["se"] == pytest.approx(np.sqrt(pa * (1 - pa) / 1200 + pb * (1 - pb) / 1200))
+
+
+def test_a_first_stage_that_has_not_run_all_its_epochs_is_left_out(tmp_path):
+    """A stage stopped after 2 of its 12 epochs has neither an end nor a whole curve: counting its last row or
+    its mean would judge a claim on a run that is still learning."""
+    for seed in (0, 1):
+        _first_stage(tmp_path, "cam-static", seed, [0.5, 0.9, 0.9])
+        _first_stage(tmp_path, "cam-static-absolute", seed, [0.5, 0.9, 0.9])
+    _first_stage(tmp_path, "cam-static-absolute", 2, [0.0, 0.1], epochs=3)
+    for measure in ("first-stage", "first-stage-curve"):
+        row = judge_claims(tmp_path, [0, 1, 2], claims=(Claim("x", "cam-static", "cam-static-absolute", measure),))[0]
+        assert len(row["per_seed"]["cam-static-absolute"]) == 2 and row["diff"] == pytest.approx(0.0)
+
+
+def test_a_claim_of_an_unknown_measure_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="measure must be one of"):
+        judge_claims(tmp_path, [0, 1], claims=(Claim("x", "a", "b", measure="auc"),))
 
 
 def test_a_claim_of_an_unknown_kind_is_refused(tmp_path):
