@@ -424,10 +424,13 @@ def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_
     """Add (or replace) one finished cell's times in ``grid_json``, so the record grows cell by cell and a
     grid resumed in another run keeps the cells of the earlier ones. ``wall_s``: this run's time on the cell
     (near 0 where its stages had finished before); ``stages_wall_s``: its stages' own clocks, which carry
-    over resumes, i.e. what the cell cost in all (less the stages it took from another variant)."""
+    over resumes, i.e. what the cell cost in all (less the stages it took from another variant). A cell whose
+    stages were all put back from an export (none trained here) keeps the entry the record has, with the time
+    and date of the run that trained it; it is added only where the record lacks it."""
     # train_cell's stage summaries; a stage another variant trained (borrow_stages) is that variant's time
     stages_wall = round(sum(st["wall_s"] for st in entry["result"] if "trained_by" not in st), 1)
-    _merge_cells(Path(grid_json), [{
+    put_back = bool(entry["result"]) and all(st.get("restored") for st in entry["result"])
+    _merge_cells(Path(grid_json), replace=not put_back, new=[{
         "variant": cell.variant, "seed": cell.seed, "wall_s": entry["wall_s"], "stages_wall_s": stages_wall,
         "engine": engine, "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "stages": entry["result"]}])

@@ -490,6 +490,24 @@ def test_a_cell_takes_the_stages_another_variant_trained_and_trains_only_the_res
     assert experiments.read_stage_record(trained)["stage"]["env_kwargs"] == {"visibility_reward": 0.25}
 
 
+def test_a_cell_put_back_from_an_export_keeps_the_time_and_date_of_the_run_that_trained_it(tmp_path):
+    """Naming a finished cell again in a later piece of the grid (a new checkout restoring it) trains nothing:
+    its grid.json entry must stay the training run's, not become the restore's few seconds and today's date."""
+    grid, cell = tmp_path / "grid.json", Cell("cam-static", 0)
+    trained = [{"stage": "static-nodistr", "epochs": 2, "env_steps": 200, "wall_s": 1000.0, "dir": "x"},
+               {"stage": "distractors", "epochs": 2, "env_steps": 200, "wall_s": 2000.0, "dir": "y"}]
+    paper.record_cell(grid, cell, {"wall_s": 3010.0, "result": trained}, "local", 2)
+    first = json.loads(grid.read_text())["cells"][0]
+    put_back = [{**st, "restored": True} for st in trained]
+    paper.record_cell(grid, cell, {"wall_s": 7.0, "result": put_back}, "local", 2)
+    assert json.loads(grid.read_text())["cells"] == [first]
+    paper.record_cell(tmp_path / "new.json", cell, {"wall_s": 7.0, "result": put_back}, "local", 2)
+    assert json.loads((tmp_path / "new.json").read_text())["cells"][0]["stages_wall_s"] == 3000.0  # lacked it: added
+    resumed = [put_back[0], {**trained[1], "wall_s": 2500.0}]  # a stage trained here: the new entry replaces it
+    paper.record_cell(grid, cell, {"wall_s": 600.0, "result": resumed}, "local", 2)
+    assert json.loads(grid.read_text())["cells"][0]["wall_s"] == 600.0
+
+
 def test_only_finished_shared_stages_are_taken_and_never_over_a_run_of_the_cells_own(tmp_path):
     root = tmp_path / "root"
     first, second = (experiments.stage_dir(root, "cam-active-abstr", 1, st) for st in ("static-nodistr", "active-nodistr"))
