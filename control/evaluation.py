@@ -46,6 +46,7 @@ PAPER_TABLE1 = {
 ROW_NAMES = {
     "cam-active-abstr": "active + abstr",
     "cam-active-abstr-vis": "active + abstr + visibility reward",
+    "cam-active-abstr-scratch": "active + abstr, no curriculum (distractors from scratch)",
     "cam-active-full": "active full",
     "cam-random": "random camera",
     "cam-static": "static",

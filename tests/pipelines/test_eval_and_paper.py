@@ -75,6 +75,8 @@ def test_table_is_mean_and_standard_error_over_seeds():
     md = ev.table_markdown(agg, 100)
     assert "| static | 2 | 60.0 ± 10.0 | 80.0 ± 10.0 | - | 55.8 ± 6.6 |" in md
     assert "| random camera | 1 | 40.0 | 40.0 | - | 55.7 ± 5.7 |" in md
+    md = ev.table_markdown(ev.aggregate([_eval("cam-active-abstr-scratch", 0, 0.05, 0.1)]), 100)
+    assert "| active + abstr, no curriculum (distractors from scratch) | 1 | 5.0 | 10.0 | - | - |" in md  # not the id
     assert s["trained_with_sim_detector"] == ["paper"]  # evaluations from before the record: the paper's p(v)
     calibrated = _eval("cam-static", 2, 0.6, 0.6)
     calibrated["policy"]["trained_with_sim_detector"] = {"choice": "calibrated", "file": "x/calibration.json"}
