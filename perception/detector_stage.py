@@ -63,10 +63,11 @@ DETECTOR_PRESETS = {
         TrainConfig(epochs=2, batch_size=8, iters_per_epoch=3, warmup_iters=2),
         score_threshold=0.5, dataset_preset="smoke"),
     # The strongest this 2-core machine trains in under an hour: ResNet-18 FPN from scratch at
-    # 2x (128 px), a narrow box head, AdamW + cosine (9 images/s measured here).
+    # 2x (128 px), a narrow box head, AdamW + cosine (9 images/s measured here), 2 epochs (1,000
+    # iterations): with the policies in the loop as good as 3 epochs' (README, "Detector, cpu preset").
     "cpu": DetectorPreset(
         DetectorModelConfig(backbone="resnet18", input_scale=2, box_head_dim=256, **LEAN),
-        TrainConfig(epochs=3, batch_size=16, lr=1e-3, warmup_iters=200),
+        TrainConfig(epochs=2, batch_size=16, lr=1e-3, warmup_iters=200),
         score_threshold=0.9, dataset_preset="cpu"),
     # The paper: ResNet-101 FPN, COCO init, 64 px upscaled x4, anchors 4/8/16 px at 64 px (and two
     # larger levels for the FPN's 5 maps), 5 epochs heads-only at 1e-3 then all layers to epoch 10
@@ -77,6 +78,18 @@ DETECTOR_PRESETS = {
                     lr_after_heads=1e-4, iters_per_epoch=100, warmup_iters=100),
         score_threshold=0.98, dataset_preset="paper"),
 }
+
+
+#: TrainConfig fields that do not change what a run trains: a run may resume under other values of them
+RESUMABLE_UNDER_ANY = ("checkpoint_every_s", "snapshot_every_iters")
+
+
+def schedule_differences(saved: dict | None, cfg: TrainConfig) -> list[str]:
+    """How the training config a checkpoint was saved with (its ``train_config``) differs from ``cfg``, one
+    'field saved (now value)' per field that changes the run (not `RESUMABLE_UNDER_ANY`); [] for none."""
+    now = cfg.to_dict()
+    return [f"{k} {saved[k]!r} (now {now[k]!r})" for k in now
+            if saved and k in saved and k not in RESUMABLE_UNDER_ANY and saved[k] != now[k]]
 
 
 def _warn_to_stderr(line: str) -> None:
@@ -216,6 +229,13 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
         if found.state["model_config"] != model_cfg.to_dict():
             raise DetectorStageError(
                 f"{found.path} was trained with another model configuration; use another --out or delete it")
+        changed = schedule_differences(found.state.get("train_config"), train_cfg)
+        if changed and not eval_only:
+            saved = found.state["train_config"]
+            raise DetectorStageError(
+                f"{found.path} was trained with another schedule ({'; '.join(changed)}): resuming it would mix two "
+                f"schedules. Give the run's own settings to finish or reuse it (e.g. ARGS=\"--epochs {saved['epochs']}\"), "
+                f"or use another --out (or delete it) to train this one")
         init_info = found.state.get("init")
         into = found.state.get("epoch_iteration", 0)
         log(f"resuming {found.path}: {found.state['epoch']} of {train_cfg.epochs} epochs done"
@@ -236,7 +256,9 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
     plane_z = table_top_z(manifest) + LIFT_PLANE_ABOVE_TABLE_M
     result = evaluate_and_calibrate(model, model_cfg, val, val.coco, score_threshold, plane_z, out,
                                     progress=progress)
-    result.update({"model_config": model_cfg.to_dict(), "train_config": train_cfg.to_dict(), "init": init_info,
+    # --eval-only of a run of another schedule: the record is the run's own
+    trained_with = found.state.get("train_config") if (found and eval_only) else None
+    result.update({"model_config": model_cfg.to_dict(), "train_config": trained_with or train_cfg.to_dict(), "init": init_info,
                    "run_info": info, "train_images": len(train), "val_images": len(val)})
     write_json(out / "metrics.json", result)
     return result

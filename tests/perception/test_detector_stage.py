@@ -167,6 +167,15 @@ def test_train_and_calibrate_trains_evaluates_and_writes_its_products(toy_datase
     other = replace(cfg.model, box_head_dim=64)
     with pytest.raises(DetectorStageError, match="another model configuration; use another --out"):
         train_and_calibrate(other, cfg.train, cfg.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
+    # ... and so is one of another schedule (a preset that changed its epochs), unless evaluated as it is
+    longer = replace(cfg.train, epochs=2)
+    with pytest.raises(DetectorStageError, match=r"another schedule \(epochs 1 \(now 2\)\).*--epochs 1"):
+        train_and_calibrate(cfg.model, longer, cfg.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
+    again = train_and_calibrate(cfg.model, longer, cfg.score_threshold, toy_dataset, MANIFEST, out, 0,
+                                preset_name="smoke", eval_only=True)
+    assert again["train_config"]["epochs"] == 1  # the record is the run's own schedule
+    snap = replace(cfg.train, snapshot_every_iters=5, checkpoint_every_s=1.0)  # these do not change the run
+    train_and_calibrate(cfg.model, snap, cfg.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
 
 
 def test_eval_only_without_a_checkpoint_names_the_make_target(toy_dataset, tmp_path):
