@@ -63,11 +63,11 @@ DETECTOR_PRESETS = {
         TrainConfig(epochs=2, batch_size=8, iters_per_epoch=3, warmup_iters=2),
         score_threshold=0.5, dataset_preset="smoke"),
     # The strongest this 2-core machine trains in under an hour: ResNet-18 FPN from scratch at
-    # 2x (128 px), a narrow box head, AdamW + cosine (9 images/s measured here), 2 epochs (1,000
-    # iterations): with the policies in the loop as good as 3 epochs' (README, "Detector, cpu preset").
+    # 2x (128 px), a narrow box head, AdamW + cosine (9 images/s measured here), 3 epochs (1,500
+    # iterations): 2 epochs cost the policies in the loop 2.2 points of success (README, "Detector, cpu preset").
     "cpu": DetectorPreset(
         DetectorModelConfig(backbone="resnet18", input_scale=2, box_head_dim=256, **LEAN),
-        TrainConfig(epochs=2, batch_size=16, lr=1e-3, warmup_iters=200),
+        TrainConfig(epochs=3, batch_size=16, lr=1e-3, warmup_iters=200),
         score_threshold=0.9, dataset_preset="cpu"),
     # The paper: ResNet-101 FPN, COCO init, 64 px upscaled x4, anchors 4/8/16 px at 64 px (and two
     # larger levels for the FPN's 5 maps), 5 epochs heads-only at 1e-3 then all layers to epoch 10
