@@ -1,7 +1,8 @@
 """Paired comparison of two real-detector evaluations of the same policies on the same scenes (every variant and
 seed OTHER_EVAL_ROOT has): episode by episode, the detector of BASE_EVAL_ROOT against the one of OTHER_EVAL_ROOT.
 The rows call them BASE_LABEL and OTHER_LABEL (default: final, snapshot); a row names its variant where OTHER_EVAL_ROOT
-has more than cam-active-abstr, and each such variant gets its own line for all its episodes.
+has more than cam-active-abstr, and each such variant gets its own line for all its episodes (and the
+variants of Table 1 one together, where there are others).
 
     python results/detector_cpu/schedule_study/compare_paired.py results/cpu/grid/eval \
         results/detector_cpu/schedule_study/policies_iter500 > .../paired_vs_iter1500.txt
@@ -10,6 +11,7 @@ has more than cam-active-abstr, and each such variant gets its own line for all 
 import json, sys
 from pathlib import Path
 import numpy as np
+from control.evaluation import PAPER_TABLE1
 base_root, snap_root = sys.argv[1], sys.argv[2]
 base_name, other_name = (sys.argv[3], sys.argv[4]) if len(sys.argv) > 4 else ("final", "snapshot")
 
@@ -25,7 +27,7 @@ def paired(bs, ss, what):
 
 variants = sorted(d.name for d in Path(snap_root).iterdir() if d.is_dir() and any(d.glob("seed*/eval.json")))
 named = variants != ["cam-active-abstr"]
-rows = []
+rows, table1 = [], []
 for variant in variants:
     mine = []
     for seed in sorted(int(d.name[4:]) for d in Path(snap_root, variant).glob("seed*")):
@@ -41,4 +43,7 @@ for variant in variants:
     if named:
         paired(np.concatenate([r[0] for r in mine]), np.concatenate([r[1] for r in mine]), f"{variant}, all")
     rows += mine
+    table1 += mine if variant in PAPER_TABLE1 else []
+if named and 0 < len(table1) < len(rows):  # the Table-1 variants alone (not the extra runs such as from-scratch)
+    paired(np.concatenate([r[0] for r in table1]), np.concatenate([r[1] for r in table1]), "Table-1 variants, all")
 paired(np.concatenate([r[0] for r in rows]), np.concatenate([r[1] for r in rows]), "all")
