@@ -86,10 +86,12 @@ RESUMABLE_UNDER_ANY = ("checkpoint_every_s", "snapshot_every_iters")
 
 def schedule_differences(saved: dict | None, cfg: TrainConfig) -> list[str]:
     """How the training config a checkpoint was saved with (its ``train_config``) differs from ``cfg``, one
-    'field saved (now value)' per field that changes the run (not `RESUMABLE_UNDER_ANY`); [] for none."""
+    'field saved (now value)' per field that changes the run (not `RESUMABLE_UNDER_ANY`); [] for none. More
+    epochs than saved extend the run (`make detector ARGS="--epochs N"` trains on); fewer are a difference."""
     now = cfg.to_dict()
     return [f"{k} {saved[k]!r} (now {now[k]!r})" for k in now
-            if saved and k in saved and k not in RESUMABLE_UNDER_ANY and saved[k] != now[k]]
+            if saved and k in saved and k not in RESUMABLE_UNDER_ANY and saved[k] != now[k]
+            and not (k == "epochs" and now[k] > saved[k])]
 
 
 def _warn_to_stderr(line: str) -> None:
@@ -231,11 +233,10 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
                 f"{found.path} was trained with another model configuration; use another --out or delete it")
         changed = schedule_differences(found.state.get("train_config"), train_cfg)
         if changed and not eval_only:
-            saved = found.state["train_config"]
             raise DetectorStageError(
                 f"{found.path} was trained with another schedule ({'; '.join(changed)}): resuming it would mix two "
-                f"schedules. Give the run's own settings to finish or reuse it (e.g. ARGS=\"--epochs {saved['epochs']}\"), "
-                f"or use another --out (or delete it) to train this one")
+                f"schedules. Give the run's own settings to finish or reuse it, or use another --out (or delete it) "
+                f"to train this one (more --epochs alone extend a run)")
         init_info = found.state.get("init")
         into = found.state.get("epoch_iteration", 0)
         log(f"resuming {found.path}: {found.state['epoch']} of {train_cfg.epochs} epochs done"

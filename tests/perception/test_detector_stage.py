@@ -12,7 +12,7 @@ from PIL import Image
 
 from perception.detector_stage import (
     DETECTOR_PRESETS, DetectorSettingError, DetectorStageError, evaluate_snapshots, headline_metrics,
-    resolve_detector_preset, table_top_z, train_and_calibrate,
+    resolve_detector_preset, schedule_differences, table_top_z, train_and_calibrate,
 )
 from perception.frcnn import DetectorModelConfig
 
@@ -167,13 +167,15 @@ def test_train_and_calibrate_trains_evaluates_and_writes_its_products(toy_datase
     other = replace(cfg.model, box_head_dim=64)
     with pytest.raises(DetectorStageError, match="another model configuration; use another --out"):
         train_and_calibrate(other, cfg.train, cfg.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
-    # ... and so is one of another schedule (a preset that changed its epochs), unless evaluated as it is
-    longer = replace(cfg.train, epochs=2)
-    with pytest.raises(DetectorStageError, match=r"another schedule \(epochs 1 \(now 2\)\).*--epochs 1"):
-        train_and_calibrate(cfg.model, longer, cfg.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
-    again = train_and_calibrate(cfg.model, longer, cfg.score_threshold, toy_dataset, MANIFEST, out, 0,
+    # ... and so is one of another schedule (another learning rate, warm-up, ...), unless evaluated as it is
+    other_lr = replace(cfg.train, lr=cfg.train.lr * 2)
+    with pytest.raises(DetectorStageError, match=r"another schedule \(lr .* \(now .*\)\).*another --out"):
+        train_and_calibrate(cfg.model, other_lr, cfg.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
+    again = train_and_calibrate(cfg.model, other_lr, cfg.score_threshold, toy_dataset, MANIFEST, out, 0,
                                 preset_name="smoke", eval_only=True)
-    assert again["train_config"]["epochs"] == 1  # the record is the run's own schedule
+    assert again["train_config"]["lr"] == cfg.train.lr  # the record is the run's own schedule
+    assert not schedule_differences(cfg.train.to_dict(), replace(cfg.train, epochs=2))  # more epochs extend it
+    assert schedule_differences(replace(cfg.train, epochs=3).to_dict(), cfg.train) == ["epochs 3 (now 1)"]
     snap = replace(cfg.train, snapshot_every_iters=5, checkpoint_every_s=1.0)  # these do not change the run
     train_and_calibrate(cfg.model, snap, cfg.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
 
