@@ -134,10 +134,10 @@ def judge_claims(root: Path, seeds: list[int], tag: str = "", margin: float = 0.
     than 2 seeds each is 'not measured' (and says which runs to train)."""
     rows = []
     for c in claims:
+        if c.measure not in MEASURES:
+            raise ValueError(f"measure must be one of {sorted(MEASURES)}, got {c.measure!r}")
         rates = {}
         for v in (c.a, c.b):
-            if c.measure not in MEASURES:
-                raise ValueError(f"measure must be one of {sorted(MEASURES)}, got {c.measure!r}")
             rates[v] = (real_detector_rates(root, run_name(v, tag)) if c.measure == "real"
                         else first_stage_rates(root, v, seeds, tag, curve=c.measure == "first-stage-curve"))
         row = {**asdict(c), "measure_text": MEASURES[c.measure],
