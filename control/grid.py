@@ -16,8 +16,10 @@ would repeat (a bad setting, a diverged loss), is named in the GridError raised 
 from __future__ import annotations
 
 import os
+import platform
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Sequence
 
 ENGINES = ("ray", "local")
@@ -45,6 +47,42 @@ class GridError(RuntimeError):
 #: what a retry can mend (with Ray also a worker that died: a killed process, a lost node); anything else
 #: fails the cell at once: a user's error (ValueError and its kin) or a diverged loss would come back the same
 RETRIABLE = (OSError, EOFError, MemoryError)
+
+
+def machine() -> dict:
+    """What a cell's minutes were measured on, read where it ran: the CPU model and its cache as Linux's
+    /proc/cpuinfo gives them (VMs of one model name differ 2x in speed, their caches tell them apart), the
+    logical CPUs, and the GPU torch sees (None without one)."""
+    info = {"cpu": platform.processor() or platform.machine(), "cache": None, "cpus": os.cpu_count(), "gpu": None}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name":
+                info["cpu"] = value.strip()
+            elif key.strip() == "cache size":
+                info["cache"] = value.strip()
+                break
+    except OSError:  # not Linux
+        pass
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            info["gpu"] = torch.cuda.get_device_name(0)
+    except ImportError:
+        pass
+    return info
+
+
+def makespan(durations: Sequence[float], slots: int) -> float:
+    """How long ``durations`` (one per cell) take on ``slots`` cells at once, each cell starting on the first
+    free slot, longest first (the schedule a cluster would run given the cells' measured times)."""
+    if slots < 1:
+        raise ValueError(f"slots must be >= 1, got {slots}")
+    free = [0.0] * min(slots, max(len(durations), 1))
+    for d in sorted(durations, reverse=True):
+        free[free.index(min(free))] += d
+    return max(free)
 
 
 def _one_line(e: BaseException) -> str:
@@ -87,7 +125,7 @@ def _run_local(cells, train_cell, retries, log, on_done=None) -> dict[Cell, dict
                 log(f"cell {cell} failed: {failed[cell]}")
                 break
             failed.pop(cell, None)
-            done[cell] = {"result": result, "wall_s": round(time.time() - t0, 1), "tries": attempt}
+            done[cell] = {"result": result, "wall_s": round(time.time() - t0, 1), "tries": attempt, "machine": machine()}
             log(f"cell {cell} done in {done[cell]['wall_s'] / 60:.1f} min ({i + 1}/{len(cells)})")
             if on_done is not None:
                 on_done(cell, done[cell])
@@ -97,9 +135,9 @@ def _run_local(cells, train_cell, retries, log, on_done=None) -> dict[Cell, dict
     return done
 
 
-def _ray_cell(train_cell, variant: str, seed: int) -> tuple[object, float]:
+def _ray_cell(train_cell, variant: str, seed: int) -> tuple[object, float, dict]:
     t0 = time.time()
-    return train_cell(variant, seed), time.time() - t0
+    return train_cell(variant, seed), time.time() - t0, machine()  # the node's machine, not the driver's
 
 
 def start_ray(num_cpus: int | None = None, log: Callable[[str], None] = print):
@@ -139,13 +177,13 @@ def _run_ray(cells, train_cell, num_cpus, cpus_per_cell, gpus_per_cell, retries,
         for ref in ready:
             cell = pending.pop(ref)
             try:
-                result, wall = ray.get(ref)
+                result, wall, where = ray.get(ref)
             except Exception as e:  # RayTaskError wraps the cell's own error; a lost worker is its own error
                 cause = getattr(e, "cause", None) or e
                 failed[cell] = _one_line(cause)
                 log(f"cell {cell} failed: {failed[cell]}")
                 continue
-            done[cell] = {"result": result, "wall_s": round(wall, 1)}
+            done[cell] = {"result": result, "wall_s": round(wall, 1), "machine": where}
             log(f"cell {cell} done in {wall / 60:.1f} min ({len(done) + len(failed)}/{len(cells)})")
             if on_done is not None:
                 on_done(cell, done[cell])

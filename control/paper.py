@@ -13,14 +13,14 @@ import io
 import json
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
 from control.claims import claims_markdown, judge_claims
 from control.evaluation import tabled_evaluations
 from control.experiments import VARIANTS, ExperimentError, run_name, stage_dir
-from control.grid import Cell, run_cells
+from control.grid import Cell, makespan, run_cells
 from data.io import save_torch, write_bytes, write_json, write_text
 
 if TYPE_CHECKING:
@@ -298,7 +298,7 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
         for s in seeds:
             written += export_cell(root, v, s, dest, tag, video=s == seeds[0])
     for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv", "claims.md", "claims.json",
-                 "eye_behaviour.png", "eye_behaviour.csv", "grid.json"):
+                 "eye_behaviour.png", "eye_behaviour.csv", "grid.json", "grid_time.md"):
         _copy(root / "paper" / name, dest / name, written)
     return written
 
@@ -433,7 +433,46 @@ def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_
     _merge_cells(Path(grid_json), replace=not put_back, new=[{
         "variant": cell.variant, "seed": cell.seed, "wall_s": entry["wall_s"], "stages_wall_s": stages_wall,
         "engine": engine, "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        "stages": entry["result"]}])
+        "machine": entry.get("machine"), "stages": entry["result"]}])
+
+
+def _machine_name(m: dict | None) -> str:
+    if not m:
+        return "not recorded (an entry from before grid.json named machines)"
+    return ", ".join([m["cpu"]] + ([f"cache {m['cache']}"] if m.get("cache") else []) + [f"{m['cpus']} CPUs"]
+                     + ([m["gpu"]] if m.get("gpu") else []))
+
+
+def grid_time_markdown(record: dict, cpus_per_cell: float = 2, cores: Sequence[int] = (2, 8, 16, 32, 64)) -> str:
+    """What the grid of ``record`` (grid.json) cost, from its cells' measured training times: the cell-hours
+    on each machine they ran on, one cell at a time (the time on a 2-core machine), and the hours it would take
+    on N cores with ``cpus_per_cell`` CPUs per cell (`control.grid.makespan`: N // cpus_per_cell cells at once,
+    longest first). On N cores a cell that takes its first stages from another variant (`borrow_stages`) may
+    start beside its lender and train them itself, so there it counts them; one at a time it does not. The
+    real-detector evaluation after training is not in grid.json and not counted."""
+    cells = record.get("cells", [])
+    if not cells:
+        return "# What the grid cost\n\nNo cell recorded yet.\n"
+    own = [c["stages_wall_s"] for c in cells]
+    alone = [sum(st["wall_s"] for st in c["stages"]) for c in cells]  # with the stages it borrowed
+    by_machine: dict[str, list[dict]] = {}
+    for c in cells:
+        by_machine.setdefault(_machine_name(c.get("machine")), []).append(c)
+    lines = ["# What the grid cost", "",
+             f"{len(cells)} cells of grid.json, their stages' own clocks (training only; the real-detector evaluation "
+             f"is not counted). Made by `control.paper.grid_time_markdown`.", "",
+             "| machine | cells | training hours |", "|---|---|---|"]
+    for name, group in sorted(by_machine.items()):
+        lines.append(f"| {name} | {len(group)} | {sum(c['stages_wall_s'] for c in group) / 3600:.1f} |")
+    lines += [f"| all | {len(cells)} | {sum(own) / 3600:.1f} |", "",
+              f"On N cores, {cpus_per_cell:g} CPUs per cell, longest cell first, each cell at its measured time "
+              f"(on whichever machine above measured it), a cell that borrows stages training them itself:", "",
+              "| cores | cells at once | hours |", "|---|---|---|"]
+    for n in cores:
+        slots = max(int(n // cpus_per_cell), 1)
+        hours = (sum(own) if slots == 1 else makespan(alone, slots)) / 3600
+        lines.append(f"| {n} | {slots} | {hours:.1f} |")
+    return "\n".join(lines) + "\n"
 
 
 def train_cell(variant: str, seed: int, *, preset: str, root: Path, tag: str = "", device: str = "auto",
@@ -516,6 +555,8 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     claims = judge_claims(root, drawn_seeds, tag)
     write_json(out / "claims.json", claims)
     write_text(out / "claims.md", claims_markdown(claims))
+    if (out / "grid.json").exists():
+        write_text(out / "grid_time.md", grid_time_markdown(json.loads((out / "grid.json").read_text()), cpus_per_cell))
     log(f"\nTable 1: {out / 'table1.md'}\nFig. 2: {out / 'fig2.png'} (curves: {out / 'fig2_curves.csv'})\n"
         f"claims of the paper, judged: {out / 'claims.md'}\n"
         + (f"where the eye goes: {out / 'eye_behaviour.png'}\n" if evaluate else "") +

@@ -2,10 +2,11 @@
 finished; the Ray engine runs the smoke grid on a local 2-CPU Ray (slow)."""
 
 import json
+import os
 
 import pytest
 
-from control.grid import Cell, GridError, run_cells
+from control.grid import Cell, GridError, makespan, run_cells
 
 
 def _flaky_cells(tmp_path):
@@ -59,6 +60,26 @@ def test_each_finished_cell_is_handed_over_before_the_next_one_trains(tmp_path):
     assert events == ["train 0", "done 0 -> 0", "train 1", "train 2", "done 2 -> 2"]  # a failed cell is not handed over
 
 
+def test_each_finished_cell_names_the_machine_it_ran_on(tmp_path):
+    done = run_cells([Cell("v", 0)], lambda v, s: s, engine="local", retries=0, log=lambda _: None)
+    where = done[Cell("v", 0)]["machine"]
+    assert where["cpus"] == os.cpu_count() and where["cpu"]  # grid.json's minutes say which machine made them
+    assert set(where) == {"cpu", "cache", "cpus", "gpu"}
+    from control.paper import record_cell
+
+    record_cell(tmp_path / "grid.json", Cell("v", 0), {**done[Cell("v", 0)], "result": []}, "local", 2)
+    assert json.loads((tmp_path / "grid.json").read_text())["cells"][0]["machine"] == where
+
+
+def test_makespan_puts_each_cell_on_the_first_free_slot_longest_first():
+    assert makespan([3.0, 1.0, 2.0], 1) == 6.0  # one at a time: the sum
+    assert makespan([3.0, 1.0, 2.0], 5) == 3.0  # more slots than cells: the longest
+    assert makespan([4.0, 3.0, 3.0], 2) == 6.0  # 4 | 3 + 3
+    assert makespan([3.0, 3.0, 2.0, 2.0, 2.0], 2) == 7.0  # longest first: 3 + 2 + 2 | 3 + 2
+    with pytest.raises(ValueError, match="slots must be >= 1"):
+        makespan([1.0], 0)
+
+
 def test_bad_engine_or_retries_are_refused():
     with pytest.raises(ValueError, match="engine must be one of"):
         run_cells([Cell("v", 0)], lambda v, s: None, engine="slurm")
@@ -97,6 +118,8 @@ def test_the_smoke_grid_trains_through_a_local_2_cpu_ray(tmp_path, local_ray):
             assert len(rows) == 2  # header + the smoke preset's one epoch
     record = json.loads((out / "grid.json").read_text())
     assert sorted(c["seed"] for c in record["cells"]) == [0, 1] and all(c["engine"] == "ray" for c in record["cells"])
+    assert all(c["machine"]["cpus"] == os.cpu_count() for c in record["cells"])  # measured in the task, on its node
+    assert "| 2 | 2 |" in (out / "grid_time.md").read_text()  # 1 CPU per cell: 2 cells at once on 2 cores
     assert all((tmp_path / f"export/rl/cam-static/seed{s}/policy.pt").exists() for s in (0, 1))
     assert all(c["stages"][-1]["stage"] == "distractors" for c in record["cells"])
     assert (out / "fig2.png").exists()

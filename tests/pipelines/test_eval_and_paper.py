@@ -510,6 +510,25 @@ def test_a_cell_put_back_from_an_export_keeps_the_time_and_date_of_the_run_that_
     assert json.loads(grid.read_text())["cells"][0]["wall_s"] == 600.0
 
 
+def test_grid_time_sums_each_machine_and_sizes_the_grid_for_n_cores_from_the_measured_cells():
+    fast = {"cpu": "Xeon", "cache": "480 MB", "cpus": 2, "gpu": None}
+    st = lambda name, s, **kw: {"stage": name, "wall_s": s, **kw}  # noqa: E731
+    cells = [{"variant": "cam-active-abstr", "seed": 0, "stages_wall_s": 3600.0, "machine": fast,
+              "stages": [st("static-nodistr", 2400.0), st("distractors", 1200.0)]},
+             {"variant": "cam-active-abstr-vis", "seed": 0, "stages_wall_s": 1800.0, "machine": fast,
+              "stages": [st("static-nodistr", 2400.0, restored=True, trained_by="cam-active-abstr"),
+                         st("distractors", 1800.0)]},
+             {"variant": "cam-static", "seed": 0, "stages_wall_s": 7200.0,
+              "stages": [st("static-nodistr", 7200.0)]}]
+    text = paper.grid_time_markdown({"cells": cells}, cpus_per_cell=2, cores=(2, 4, 8))
+    assert "| Xeon, cache 480 MB, 2 CPUs | 2 | 1.5 |" in text  # the lender's stage counts in its own cell only
+    assert "| not recorded (an entry from before grid.json named machines) | 1 | 2.0 |" in text
+    assert "| all | 3 | 3.5 |" in text
+    assert "| 2 | 1 | 3.5 |" in text  # one at a time: the vis cell takes its pretraining from its lender
+    assert "| 4 | 2 | 2.2 |" in text  # 2 h | 1.17 h (vis, training its own pretraining) + 1 h
+    assert "| 8 | 4 | 2.0 |" in text  # the longest cell
+
+
 def test_only_finished_shared_stages_are_taken_and_never_over_a_run_of_the_cells_own(tmp_path):
     root = tmp_path / "root"
     first, second = (experiments.stage_dir(root, "cam-active-abstr", 1, st) for st in ("static-nodistr", "active-nodistr"))
