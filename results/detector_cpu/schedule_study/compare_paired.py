@@ -1,5 +1,5 @@
 """Paired comparison of two real-detector evaluations of the same policies on the same scenes (every variant and
-seed OTHER_EVAL_ROOT has): episode by episode, the detector of BASE_EVAL_ROOT against the one of OTHER_EVAL_ROOT.
+seed OTHER_EVAL_ROOT has, where BASE_EVAL_ROOT has it too): episode by episode, the detector of BASE_EVAL_ROOT against the one of OTHER_EVAL_ROOT.
 The rows call them BASE_LABEL and OTHER_LABEL (default: final, snapshot); a row names its variant where OTHER_EVAL_ROOT
 has more than cam-active-abstr, and each such variant gets its own line for all its episodes (and the
 variants of Table 1 one together, where there are others).
@@ -31,6 +31,9 @@ rows, table1 = [], []
 for variant in variants:
     mine = []
     for seed in sorted(int(d.name[4:]) for d in Path(snap_root, variant).glob("seed*")):
+        if not Path(f"{base_root}/{variant}/seed{seed}/eval.json").exists():
+            print(f"{variant} seed {seed}: not in {base_root}, left out of the pairs")
+            continue
         b = json.load(open(f"{base_root}/{variant}/seed{seed}/eval.json"))["results"]["real"]
         s = json.load(open(f"{snap_root}/{variant}/seed{seed}/eval.json"))["results"]["real"]
         be, se = b["episodes"], s["episodes"]
