@@ -103,7 +103,8 @@ class RLPreset:
     sim_detector: str = "paper"
     """The simulated detector in the training loop (`sim_detector_params`): 'paper' (the paper's p(v)),
     'calibrated' (``<artifacts>/detector/calibration.json`` of `make detector`), 'auto' (calibrated where
-    that file exists, else paper) or the path of a calibration JSON. ``--sim-detector`` overrides it."""
+    that file exists, else paper) or the path of a calibration JSON. ``--sim-detector`` overrides it; a
+    run that has trained goes on with its own (`train_curriculum`). smoke and cpu: 'auto'; paper: 'paper'."""
     stage_loop: dict = field(default_factory=dict)
     """Stage name -> the LoopConfig fields in which that stage differs from ``loop`` and the epochs rule above,
     e.g. ``{"distractors": {"epochs": 10}}`` (``--set stage_loop.distractors.epochs=10``, or the shorthand
@@ -126,7 +127,7 @@ PRESET_CONFIGS = {
         state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=32),
         state_loop=LoopConfig(epochs=1, cycles_per_epoch=2, episodes_per_cycle=2, updates_per_cycle=4, n_envs=2,
                               vectorization="sync", eval_episodes=2),
-        finetune_epochs=1,
+        finetune_epochs=1, sim_detector="auto",
     ),
     # The best this 2-core machine does (see README for what it reaches).
     "cpu": RLPreset(
@@ -143,6 +144,9 @@ PRESET_CONFIGS = {
         # after 45k; README, "the learner"); later stages start from its weights and keep 40.
         finetune_epochs=5,
         stage_loop={"static-nodistr": {"updates_per_cycle": 80}, "distractors": {"epochs": 10}},
+        # the occlusion-calibrated simulated detector of `make detector` where it exists (README, "which
+        # simulated detector trains"); a run that has trained keeps the one it began with
+        sim_detector="auto",
     ),
     # The original: epoch = 20 cycles x (800 env steps + 40 gradient steps), HER 'final' k = 1.
     "paper": RLPreset(
@@ -432,12 +436,28 @@ def recorded_sim_detector(record: dict) -> dict:
     return record.get("sim_detector") or {"choice": "paper", "file": None, "params": asdict(SimulatedDetectorParams())}
 
 
+def _has_trained(run_dir: Path) -> bool:
+    """Whether a stage folder has a record and a policy (a checkpoint, or a policy put back from an export)."""
+    run_dir = Path(run_dir)
+    has_policy = restored_policy(run_dir) or any((run_dir / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt"))
+    return bool(has_policy) and (run_dir / "config.json").exists()
+
+
+def run_sim_detector(root: Path, variant: str, seed: int, tag: str = "") -> dict | None:
+    """The ``sim_detector`` record (`recorded_sim_detector`) of the run ``variant`` / ``seed`` / ``tag`` under
+    ``root``: that of its first stage that has trained; None where no stage has."""
+    for st in VARIANTS[variant][1]:
+        run_dir = stage_dir(root, variant, seed, st.name, tag)
+        if _has_trained(run_dir):
+            return recorded_sim_detector(read_stage_record(run_dir))
+    return None
+
+
 def _check_same_detector(run_dir: Path, det_record: dict) -> None:
     """A stage that has a checkpoint (or a restored policy) continues, or counts as finished, only with the
     simulated detector it trained with."""
     run_dir = Path(run_dir)
-    has_policy = restored_policy(run_dir) or any((run_dir / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt"))
-    if not (run_dir / "config.json").exists() or not has_policy:
+    if not _has_trained(run_dir):
         return
     before = recorded_sim_detector(read_stage_record(run_dir))
     if json.dumps(before["params"], sort_keys=True) != json.dumps(det_record["params"], sort_keys=True):
@@ -506,7 +526,8 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
     stages before it are taken as done). ``stage``: train only this one. ``overrides``: LoopConfig fields
     (epochs, n_envs). ``progress``: called once per stage for the trainer's per-cycle callback. ``device``:
     where the updates run ('auto': CUDA when torch sees a GPU). ``sim_detector``: the simulated detector in
-    the loop (None: the preset's; `sim_detector_params`); a stage resumes only with the one it started with.
+    the loop (None: the one the run has trained with where a stage of it has, else the preset's;
+    `sim_detector_params`); a stage resumes only with the one it started with.
     ``on_stage``: called with each stage's summary as soon as that stage has trained (`control.paper` exports
     it then). Returns one summary per stage trained (stage, epochs, env_steps, wall_s, dir), which it also logs.
     Raises ExperimentError (unknown variant or stage), AgentConfigError (a bad setting or checkpoint),
@@ -519,7 +540,11 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         raise ExperimentError(f"unknown variant {variant!r}; choose one of {sorted(VARIANTS)}")
     device = resolve_device(device)  # before any env is made
     preset_cfg = apply_settings(PRESET_CONFIGS[preset], list(settings))
-    det_params, det_record = sim_detector_params(sim_detector or preset_cfg.sim_detector, root)
+    own = None if sim_detector else run_sim_detector(root, variant, seed, tag)
+    if own is not None:  # no choice made: a run that has trained goes on with its own detector, whatever the default
+        det_params, det_record = SimulatedDetectorParams.from_dict(own["params"]), own
+    else:
+        det_params, det_record = sim_detector_params(sim_detector or preset_cfg.sim_detector, root)
     _, stages = VARIANTS[variant]
     names = [s.name for s in stages]
     if stage and stage not in names:
@@ -548,7 +573,8 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
                                       device=device, detector=det_params)
         record["settings"], record["tag"], record["sim_detector"] = list(settings), tag, det_record
         write_json(run_dir / "config.json", record, default=str)
-        log(f"== {variant} / {st.name} (seed {seed}, simulated detector: {det_record['choice']}) -> {run_dir}")
+        log(f"== {variant} / {st.name} (seed {seed}, simulated detector: {det_record['choice']}"
+            f"{', as the run began' if own is not None else ''}) -> {run_dir}")
         log(trainer.replay.describe())
         resumed = trainer.resume()
         if trainer.epoch >= trainer.loop.epochs:

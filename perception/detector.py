@@ -114,17 +114,22 @@ class SimulatedDetectorParams:
         write_json(path, asdict(self))
 
     @classmethod
+    def from_dict(cls, d: dict, source: str = "") -> "SimulatedDetectorParams":
+        """From the dict `to_json` writes (``asdict``), e.g. the ``params`` a training record keeps.
+        Raises KeyError, TypeError or ValueError on another dict."""
+        return cls(
+            detection_probability=PiecewiseLinear(tuple(d["detection_probability"]["v"]), tuple(d["detection_probability"]["y"])),
+            box_sigma_px=PiecewiseLinear(tuple(d["box_sigma_px"]["v"]), tuple(d["box_sigma_px"]["y"])),
+            always_detect_first_frame=bool(d.get("always_detect_first_frame", True)),
+            image_size_px=int(d.get("image_size_px", 64)),
+            source=str(d.get("source", source)),
+        )
+
+    @classmethod
     def from_json(cls, path: str | Path) -> "SimulatedDetectorParams":
         path = Path(path)
         try:
-            d = json.loads(path.read_text())
-            return cls(
-                detection_probability=PiecewiseLinear(tuple(d["detection_probability"]["v"]), tuple(d["detection_probability"]["y"])),
-                box_sigma_px=PiecewiseLinear(tuple(d["box_sigma_px"]["v"]), tuple(d["box_sigma_px"]["y"])),
-                always_detect_first_frame=bool(d.get("always_detect_first_frame", True)),
-                image_size_px=int(d.get("image_size_px", 64)),
-                source=str(d.get("source", str(path))),
-            )
+            return cls.from_dict(json.loads(path.read_text()), source=str(path))
         except FileNotFoundError:
             raise FileNotFoundError(f"{path}: no simulated-detector calibration here; `make detector` writes one") from None
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:

@@ -408,6 +408,26 @@ def test_a_cell_exported_mid_curriculum_goes_on_from_its_last_finished_stage(tmp
     assert f"initialised from {restored} (weights + normaliser" in capsys.readouterr().out  # the trainer's log
 
 
+def test_a_cell_put_back_from_an_export_goes_on_with_the_detector_it_began_with(tmp_path):
+    """The smoke and cpu presets train with the calibration of `make detector` where it exists; a cell of an
+    export that began with the paper's p(v) (a record from before the option) still finishes with it."""
+    from perception.detector import PiecewiseLinear, SimulatedDetectorParams
+
+    root, export = tmp_path / "root", tmp_path / "export"
+    _exported_cell(export, "cam-static", 1, 1, _checkpoint(tmp_path))
+    paper.restore_cell(export, root, "cam-static", 1)
+    (root / "detector").mkdir(parents=True)
+    SimulatedDetectorParams(detection_probability=PiecewiseLinear((0.0, 1.0), (0.0, 0.5)), source="test").to_json(
+        root / "detector" / "calibration.json")
+    experiments.train_curriculum("cam-static", "smoke", 1, root, progress=None, log=lambda _: None)
+    trained = experiments.read_stage_record(experiments.stage_dir(root, "cam-static", 1, "distractors"))
+    assert trained["sim_detector"]["choice"] == "paper"
+    assert SimulatedDetectorParams.from_dict(trained["sim_detector"]["params"]) == SimulatedDetectorParams()
+    experiments.train_curriculum("cam-static", "smoke", 2, root, progress=None, log=lambda _: None)  # a new cell
+    fresh = experiments.read_stage_record(experiments.stage_dir(root, "cam-static", 2, "static-nodistr"))
+    assert fresh["sim_detector"]["choice"] == "calibrated" and fresh["sim_detector"]["params"]["source"] == "test"
+
+
 def test_an_exported_cell_keeps_one_policy_the_final_one_or_the_one_to_go_on_from(tmp_path):
     root, export = tmp_path / "root", tmp_path / "export"
     first, last = (experiments.stage_dir(root, "cam-static", 0, st) for st in ("static-nodistr", "distractors"))

@@ -131,6 +131,27 @@ def test_a_stage_continues_only_with_the_simulated_detector_it_started_with(tmp_
     assert stage.main(["--resume", str(run), "--preset", "smoke"]) == 0  # --resume takes the recorded one
 
 
+def test_by_default_a_new_run_trains_with_the_calibration_and_a_trained_run_keeps_its_own(tmp_path, monkeypatch, capsys):
+    """smoke and cpu default to 'auto': the paper's p(v) before `make detector` has run, its calibration
+    after; a run that trained before the calibration existed goes on (and counts as finished) with the
+    detector it began with, instead of being refused for the new default."""
+    assert experiments.PRESET_CONFIGS["cpu"].sim_detector == experiments.PRESET_CONFIGS["smoke"].sim_detector == "auto"
+    monkeypatch.setattr(stage, "artifacts_dir", lambda preset: tmp_path / preset)
+    args = ["--variant", "state", "--preset", "smoke", "--epochs", "1"]
+    record = lambda tag: json.loads((tmp_path / f"smoke/rl/state{tag}/seed0/state/config.json").read_text())
+    assert stage.main(args) == 0  # no detector run yet
+    assert record("")["sim_detector"]["choice"] == "paper"
+    params = _calibration(tmp_path / "smoke", p_full=0.5)
+    capsys.readouterr()
+    assert stage.main(args + ["--epochs", "2"]) == 0  # the same run, one epoch more
+    assert "as the run began" in capsys.readouterr().out
+    assert record("")["sim_detector"]["choice"] == "paper" and record("")["loop"]["epochs"] == 2
+    assert stage.main(args + ["--tag", "new"]) == 0  # a new run: the calibration
+    assert record("+new")["sim_detector"]["choice"] == "calibrated"
+    assert record("+new")["sim_detector"]["params"]["detection_probability"]["y"] == list(params.detection_probability.y)
+    assert stage.main(args + ["--sim-detector", "calibrated"]) == 2  # an explicit other one is still refused
+
+
 @pytest.mark.parametrize("content", [b"", b"not a checkpoint at all", None])
 def test_a_garbage_or_truncated_checkpoint_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys, content):
     """--init with a garbage file, and a truncated checkpoint.pt found by a resuming run."""
