@@ -2,7 +2,9 @@
 
     python -m pipelines.pipeline --preset cpu [--variant cam-active-abstr] [--seed 0]   # `make pipeline`
     python -m pipelines.pipeline --preset smoke --check                                  # `make smoke`
-    python -m pipelines.pipeline --preset cpu --sim-detector calibrated   # train with the fitted detector
+    python -m pipelines.pipeline --preset cpu --sim-detector paper        # train with the paper's p(v)
+
+The cpu and smoke presets train with the occlusion-calibrated simulated detector the detector stage fits.
 
 Every stage resumes or skips what is done, so rerunning after an interruption continues. ``--check``
 then verifies that each stage's products exist and are well-formed (CI runs it on the smoke preset).
