@@ -144,8 +144,8 @@ PRESET_CONFIGS = {
         # after 45k; README, "the learner"); later stages start from its weights and keep 40.
         finetune_epochs=5,
         stage_loop={"static-nodistr": {"updates_per_cycle": 80}, "distractors": {"epochs": 10}},
-        # the occlusion-calibrated simulated detector of `make detector` where it exists (README, "which
-        # simulated detector trains"); a run that has trained keeps the one it began with
+        # the occlusion-calibrated simulated detector of `make detector` where it exists (README, "training
+        # with the calibrated simulated detector"); a run that has trained keeps the one it began with
         sim_detector="auto",
     ),
     # The original: epoch = 20 cycles x (800 env steps + 40 gradient steps), HER 'final' k = 1.
