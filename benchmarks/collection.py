@@ -7,6 +7,10 @@ Collector's one per worker.
 
     python benchmarks/collection.py [--episodes 60] [--workers 2]
 
+The last row of each block is the ceiling of any collector on this machine: the same workers and episodes with
+uniformly random actions (no policy forward at all), i.e. what the env alone costs on the cores; the targets of
+350 env steps/s (images) and 1,000 (no render) are printed beside it.
+
 Rows: cam-active-abstr at the cpu preset's sizes on the no-distractor env with images (what the curriculum's
 first stages collect), and the pixel-free state agent (`OccludedPushState-v0`: no RGB render; the visible
 fraction by the default exact path). Exploration as in training (epsilon-random + Gaussian noise).
@@ -75,6 +79,11 @@ def bench(env_id: str, variant: str, episodes: int, workers: int) -> dict:
                 t = time.perf_counter()
                 results = c.run(tasks)
                 out[name] = (sum(r.length for r in results), time.perf_counter() - t)
+                if render_threads is None:  # the ceiling: the same envs and episodes, no policy forward
+                    ceiling = [EpisodeTask(s, s, explore=True, random_actions=True) for s in seeds]
+                    t = time.perf_counter()
+                    results = c.run(ceiling)
+                    out["env alone, random actions"] = (sum(r.length for r in results), time.perf_counter() - t)
         finally:
             if render_threads and before is None:
                 del os.environ["LP_NUM_THREADS"]
@@ -89,16 +98,21 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args()
     torch.set_num_threads(1)  # this process only acts (lockstep); the workers use one thread each
-    for label, env_id, variant in (("images, cam-active-abstr (cpu preset)", "control.envs:OccludedPush-v0",
-                                    "cam-active-abstr"),
-                                   ("no render, state agent", "control.envs:OccludedPushState-v0", "state")):
+    for label, env_id, variant, target in (("images, cam-active-abstr (cpu preset)", "control.envs:OccludedPush-v0",
+                                            "cam-active-abstr", 350),
+                                           ("no render, state agent", "control.envs:OccludedPushState-v0", "state",
+                                            1000)):
         rows = bench(env_id, variant, args.episodes, args.workers)
         base = None
         print(f"{label}, {args.workers} workers, {args.episodes} episodes:")
         for name, (steps, s) in rows.items():
             rate = steps / s
             base = base or rate
-            print(f"  {name:30s} {steps:5d} env steps in {s:6.2f} s = {rate:7.1f} env steps/s  x{rate / base:.2f}")
+            print(f"  {name:36s} {steps:5d} env steps in {s:6.2f} s = {rate:7.1f} env steps/s  x{rate / base:.2f}")
+        steps, s = rows["episode workers (Collector)"]
+        ceil_steps, ceil_s = rows["env alone, random actions"]
+        print(f"  Collector / ceiling {steps / s / (ceil_steps / ceil_s):.2f}; target {target} env steps/s = "
+              f"{target / (ceil_steps / ceil_s):.2f} x the ceiling")
 
 
 if __name__ == "__main__":

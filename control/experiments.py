@@ -526,7 +526,9 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
     stages before it are taken as done). ``stage``: train only this one. ``overrides``: LoopConfig fields
     (epochs, n_envs). ``progress``: called once per stage for the trainer's per-cycle callback. ``device``:
     where the updates run ('auto': CUDA when torch sees a GPU). ``sim_detector``: the simulated detector in
-    the loop (None: the one the run has trained with where a stage of it has, else the preset's;
+    the loop (None: the one the run has trained with, by the record of ``resume`` or of the run's first stage
+    that has trained, not by rereading a calibration file that a later `make detector` may have rewritten; else
+    the preset's;
     `sim_detector_params`); a stage resumes only with the one it started with.
     ``on_stage``: called with each stage's summary as soon as that stage has trained (`control.paper` exports
     it then). Returns one summary per stage trained (stage, epochs, env_steps, wall_s, dir), which it also logs.
@@ -540,7 +542,10 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         raise ExperimentError(f"unknown variant {variant!r}; choose one of {sorted(VARIANTS)}")
     device = resolve_device(device)  # before any env is made
     preset_cfg = apply_settings(PRESET_CONFIGS[preset], list(settings))
-    own = None if sim_detector else run_sim_detector(root, variant, seed, tag)
+    own = None
+    if not sim_detector:  # the stage folder being resumed says first (it may lie outside root), then the run's
+        own = (recorded_sim_detector(read_stage_record(resume)) if resume and _has_trained(resume)
+               else run_sim_detector(root, variant, seed, tag))
     if own is not None:  # no choice made: a run that has trained goes on with its own detector, whatever the default
         det_params, det_record = SimulatedDetectorParams.from_dict(own["params"]), own
     else:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from control.agents import AgentConfigError
 from control.agents.ddpg import NonFiniteLossError
-from control.experiments import VARIANTS, ExperimentError, read_stage_record, recorded_sim_detector, train_curriculum
+from control.experiments import VARIANTS, ExperimentError, read_stage_record, train_curriculum
 from perception.devices import DEVICE_CHOICES, DeviceError
 from pipelines.common import PRESETS, artifacts_dir
 
@@ -50,9 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             rec = read_stage_record(args.resume)
             args.variant, args.seed = rec["variant"], rec["seed"]
             args.settings = args.settings or rec.get("settings", [])
-            args.tag = args.tag or rec.get("tag", "")
-            recorded = recorded_sim_detector(rec)
-            args.sim_detector = args.sim_detector or recorded["file"] or recorded["choice"]
+            args.tag = args.tag or rec.get("tag", "")  # its simulated detector: train_curriculum reads its record
         train_curriculum(args.variant, args.preset, args.seed, artifacts_dir(args.preset), overrides=overrides,
                          settings=args.settings, tag=args.tag, resume=args.resume, stage=args.stage, init=args.init,
                          device=args.device, sim_detector=args.sim_detector)

@@ -82,8 +82,7 @@ class PushWorld:
         mujoco.mj_resetData(self.model, self.data)
         self._set_cube(np.array(_CUBE_PARKING_XY), self.cfg.cube_half_size_m)
         self._set_gripper_target(np.array(self.cfg.region_center_xy_m))
-        for _ in range(2 * self.cfg.settle_steps):
-            mujoco.mj_step(self.model, self.data)
+        mujoco.mj_step(self.model, self.data, 2 * self.cfg.settle_steps)
         return self.data.qpos[self.ids.arm_qpos].copy()
 
     def reset(self, scene: Scene) -> None:
@@ -94,8 +93,7 @@ class PushWorld:
         d.qpos[self.ids.arm_qpos] = self._home_qpos
         self._set_cube(np.array(_CUBE_PARKING_XY), self.cfg.cube_half_size_m)
         self._set_gripper_target(scene.gripper_xy)
-        for _ in range(self.cfg.settle_steps):
-            mujoco.mj_step(m, d)
+        mujoco.mj_step(m, d, self.cfg.settle_steps)
         d.qvel[:] = 0.0
         self._set_cube(scene.cube_xy, self.cfg.cube_z)
         d.mocap_pos[self.ids.goal_mocap] = (scene.goal_xy[0], scene.goal_xy[1], self.cfg.table_top_z + 0.001)
@@ -121,14 +119,13 @@ class PushWorld:
         target = np.clip(self.gripper_xy + gripper_delta_m, self.cfg.workspace_low, self.cfg.workspace_high)
         self._set_gripper_target(target)
         self._set_camera_xy(self.region.project(self.camera_xy + camera_delta_m))
-        for _ in range(self.cfg.substeps):
-            mujoco.mj_step(self.model, self.data)
+        # nstep in one call: the same integration as a Python loop of mj_step (bit for bit), ~4 % cheaper
+        mujoco.mj_step(self.model, self.data, self.cfg.substeps)
         mujoco.mj_forward(self.model, self.data)  # positions of the state after the last substep
 
     def step_physics_only(self, n: int) -> None:
         """Integrate ``n`` substeps without touching commands (the benchmark's baseline)."""
-        for _ in range(n):
-            mujoco.mj_step(self.model, self.data)
+        mujoco.mj_step(self.model, self.data, n)
 
     # ------------------------------------------------------------------ state
     @property

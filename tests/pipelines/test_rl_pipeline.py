@@ -131,6 +131,21 @@ def test_a_stage_continues_only_with_the_simulated_detector_it_started_with(tmp_
     assert stage.main(["--resume", str(run), "--preset", "smoke"]) == 0  # --resume takes the recorded one
 
 
+def test_a_resumed_run_keeps_its_recorded_detector_after_make_detector_rewrites_the_calibration(tmp_path, monkeypatch):
+    """`--resume` goes on with the simulated detector of the run's record, not with what calibration.json
+    says now: a new `make detector` between the two must not stop (or change) a calibrated run."""
+    monkeypatch.setattr(stage, "artifacts_dir", lambda preset: tmp_path / preset)
+    first = _calibration(tmp_path / "smoke", p_full=0.5)
+    args = ["--variant", "state", "--preset", "smoke"]
+    assert stage.main(args + ["--epochs", "1", "--sim-detector", "calibrated"]) == 0
+    run = tmp_path / "smoke/rl/state/seed0/state"
+    _calibration(tmp_path / "smoke", p_full=0.8)  # `make detector` again: another calibration in the same file
+    assert stage.main(["--resume", str(run), "--preset", "smoke", "--epochs", "2"]) == 0
+    record = json.loads((run / "config.json").read_text())
+    assert record["loop"]["epochs"] == 2 and record["sim_detector"]["choice"] == "calibrated"
+    assert record["sim_detector"]["params"]["detection_probability"]["y"] == list(first.detection_probability.y)
+
+
 def test_by_default_a_new_run_trains_with_the_calibration_and_a_trained_run_keeps_its_own(tmp_path, monkeypatch, capsys):
     """smoke and cpu default to 'auto': the paper's p(v) before `make detector` has run, its calibration
     after; a run that trained before the calibration existed goes on (and counts as finished) with the
