@@ -443,11 +443,13 @@ def _has_trained(run_dir: Path) -> bool:
     return bool(has_policy) and (run_dir / "config.json").exists()
 
 
-def run_sim_detector(root: Path, variant: str, seed: int, tag: str = "") -> dict | None:
-    """The ``sim_detector`` record (`recorded_sim_detector`) of the run ``variant`` / ``seed`` / ``tag`` under
-    ``root``: that of its first stage that has trained; None where no stage has."""
-    for st in VARIANTS[variant][1]:
-        run_dir = stage_dir(root, variant, seed, st.name, tag)
+def run_sim_detector(root: Path, variant: str, seed: int, tag: str = "", resume: Path | None = None) -> dict | None:
+    """The ``sim_detector`` record (`recorded_sim_detector`) of the run ``variant`` / ``seed`` / ``tag``: that of
+    the stage folder ``resume`` where it has trained (it may lie outside ``root``), else that of the run's first
+    stage under ``root`` that has trained; None where none has."""
+    candidates = ([Path(resume)] if resume else []) + [stage_dir(root, variant, seed, st.name, tag)
+                                                       for st in VARIANTS[variant][1]]
+    for run_dir in candidates:
         if _has_trained(run_dir):
             return recorded_sim_detector(read_stage_record(run_dir))
     return None
@@ -542,10 +544,7 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         raise ExperimentError(f"unknown variant {variant!r}; choose one of {sorted(VARIANTS)}")
     device = resolve_device(device)  # before any env is made
     preset_cfg = apply_settings(PRESET_CONFIGS[preset], list(settings))
-    own = None
-    if not sim_detector:  # the stage folder being resumed says first (it may lie outside root), then the run's
-        own = (recorded_sim_detector(read_stage_record(resume)) if resume and _has_trained(resume)
-               else run_sim_detector(root, variant, seed, tag))
+    own = None if sim_detector else run_sim_detector(root, variant, seed, tag, resume)
     if own is not None:  # no choice made: a run that has trained goes on with its own detector, whatever the default
         det_params, det_record = SimulatedDetectorParams.from_dict(own["params"]), own
     else:
