@@ -100,7 +100,7 @@ def _warn_to_stderr(line: str) -> None:
 
 def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None = None, weights: Path | None = None,
                             torchvision_coco: bool = False, epochs: int | None = None, input_scale: int | None = None,
-                            checkpoint_every_s: float | None = None, score_threshold: float | None = None,
+                            fpn_channels: int | None = None, checkpoint_every_s: float | None = None, score_threshold: float | None = None,
                             snapshot_every: int | None = None,
                             warn: Callable[[str], None] | None = _warn_to_stderr) -> DetectorPreset:
     """The preset ``preset`` (a key of DETECTOR_PRESETS) changed by a command line's overrides, as `make
@@ -108,7 +108,8 @@ def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None 
     torchvision .pth or detectron2 .pkl, or ``torchvision_coco``) make the model pretrained with torchvision's
     1024-wide box head (and a .pkl the detectron2 stem and pixel normalisation), none make it train from
     scratch with no heads-only epochs; ``input_scale`` (the 64 px image is resized to 64 * input_scale px inside
-    the network; the anchors scale with it); ``epochs``, ``checkpoint_every_s``, ``score_threshold``,
+    the network; the anchors scale with it); ``fpn_channels`` (the width of the FPN, RPN head and ROI
+    features; pretrained weights need torchvision's 256); ``epochs``, ``checkpoint_every_s``, ``score_threshold``,
     ``snapshot_every`` (TrainConfig.snapshot_every_iters). The paper preset without init weights trains from
     scratch: one line to ``warn``. Raises DetectorSettingError naming the flag and value (an unknown preset or
     backbone, epochs < 1, a negative or NaN interval, a negative snapshot interval)."""
@@ -127,6 +128,11 @@ def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None 
             model_cfg = replace(model_cfg, input_scale=input_scale)
         except ValueError as e:
             raise DetectorSettingError(f"--input-scale {input_scale}: {e}") from None
+    if fpn_channels is not None:
+        try:
+            model_cfg = replace(model_cfg, fpn_channels=fpn_channels)
+        except ValueError as e:
+            raise DetectorSettingError(f"--fpn-channels {fpn_channels}: {e}") from None
     pretrained = bool(weights or torchvision_coco)
     if pretrained:
         # torchvision's 1024-wide box head, so a COCO detection file fills it too
@@ -228,7 +234,7 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
     found = latest_checkpoint(out, warn=warn)
     init_info = None
     if found:
-        if found.state["model_config"] != model_cfg.to_dict():
+        if not model_cfg.same_model(found.state["model_config"]):
             raise DetectorStageError(
                 f"{found.path} was trained with another model configuration; use another --out or delete it")
         changed = schedule_differences(found.state.get("train_config"), train_cfg)

@@ -20,6 +20,7 @@ from torchvision.models.detection import FasterRCNN
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.backbone_utils import mobilenet_backbone, resnet_fpn_backbone
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from perception.detector import Detection, Frame
@@ -70,6 +71,10 @@ class DetectorModelConfig:
     box_head_dim: int = 1024
     """Width of the two-layer box head; 1024 is torchvision's (needed to reuse pretrained box
     heads); the CPU preset uses less: with one object per image the head dominates the cost."""
+    fpn_channels: int = 256
+    """Channels of every FPN map, and so of the RPN head's conv and the ROI features the box head reads.
+    256 is torchvision's (needed to reuse pretrained FPN, RPN and box heads). At 128 px the FPN and RPN
+    convs at 256 channels cost more than the ResNet-18 under them (README, "Detector, cpu preset")."""
 
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONES:
@@ -79,6 +84,8 @@ class DetectorModelConfig:
                              f"got {self.input_scale!r}")
         if self.num_classes < 2:
             raise ValueError("num_classes counts the background: need >= 2")
+        if not isinstance(self.fpn_channels, int) or self.fpn_channels < 1:
+            raise ValueError(f"fpn_channels must be an integer >= 1, got {self.fpn_channels!r}")
 
     @property
     def internal_size_px(self) -> int:
@@ -95,6 +102,10 @@ class DetectorModelConfig:
                 d[k] = tuple(d[k])
         return cls(**d)
 
+    def same_model(self, saved: dict) -> bool:
+        """Whether a checkpoint's ``model_config`` builds this model (a field it predates takes its default)."""
+        return DetectorModelConfig.from_dict(saved).to_dict() == self.to_dict()
+
 
 def build_model(cfg: DetectorModelConfig) -> FasterRCNN:
     """A Faster R-CNN with ``cfg.backbone`` + FPN, randomly initialised (load weights after)."""
@@ -110,6 +121,11 @@ def build_model(cfg: DetectorModelConfig) -> FasterRCNN:
         backbone = mobilenet_backbone(backbone_name=cfg.backbone, weights=None, fpn=True, norm_layer=norm,
                                       trainable_layers=min(trainable, 6))
         n_levels = 3
+    if cfg.fpn_channels != backbone.out_channels:
+        # the same pyramid (levels, extra max-pool level), narrower: a fresh FPN over the same body outputs
+        in_channels = [block[0].in_channels for block in backbone.fpn.inner_blocks]
+        backbone.fpn = FeaturePyramidNetwork(in_channels, cfg.fpn_channels, extra_blocks=backbone.fpn.extra_blocks)
+        backbone.out_channels = cfg.fpn_channels
     sizes = tuple((s * cfg.input_scale,) for s in cfg.anchor_sizes_px[:n_levels])
     if len(sizes) < n_levels:
         raise ValueError(f"{cfg.backbone} has {n_levels} feature levels: give that many anchor_sizes_px")

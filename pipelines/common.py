@@ -64,8 +64,8 @@ class _LogProgress:
 
 def detector_stage(preset: str, *, seed: int = 0, dataset_root: Path | None = None, out: Path | None = None,
                    threads: int = 2, weights: Path | None = None, torchvision_coco: bool = False,
-                   backbone: str | None = None, input_scale: int | None = None, epochs: int | None = None,
-                   checkpoint_every_s: float | None = None, snapshot_every: int | None = None,
+                   backbone: str | None = None, input_scale: int | None = None, fpn_channels: int | None = None,
+                   epochs: int | None = None, checkpoint_every_s: float | None = None, snapshot_every: int | None = None,
                    score_threshold: float | None = None, eval_only: bool = False, device: str = "auto") -> int:
     """The detector stage as `make detector` and `make pipeline` run it: resolve the preset with the
     command line's overrides, open the dataset, `perception.detector_stage.train_and_calibrate`, print the
@@ -84,8 +84,8 @@ def detector_stage(preset: str, *, seed: int = 0, dataset_root: Path | None = No
 
     warn = lambda line: print(f"warning: {line}", file=sys.stderr)  # noqa: E731
     try:
-        cfg = resolve_detector_preset(preset, seed=seed, backbone=backbone, input_scale=input_scale, weights=weights,
-                                      torchvision_coco=torchvision_coco, epochs=epochs,
+        cfg = resolve_detector_preset(preset, seed=seed, backbone=backbone, input_scale=input_scale,
+                                      fpn_channels=fpn_channels, weights=weights, torchvision_coco=torchvision_coco, epochs=epochs,
                                       checkpoint_every_s=checkpoint_every_s, snapshot_every=snapshot_every,
                                       score_threshold=score_threshold, warn=warn)
         torch.set_num_threads(threads)

@@ -31,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backbone", default=None, help="override the preset's backbone")
     p.add_argument("--input-scale", type=int, default=None,
                    help="override the preset's internal image scale: 64 px x N inside the network (cpu preset: 2)")
+    p.add_argument("--fpn-channels", type=int, default=None,
+                   help="override the preset's FPN width (channels of the FPN maps, RPN head and ROI features)")
     p.add_argument("--weights", type=Path, default=None,
                    help="local init weights: torchvision .pth (COCO detection or ImageNet) or detectron2 .pkl")
     p.add_argument("--torchvision-coco", action="store_true",
@@ -49,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     return detector_stage(args.preset, seed=args.seed, dataset_root=args.dataset, out=args.out, threads=args.threads,
                           weights=args.weights, torchvision_coco=args.torchvision_coco, backbone=args.backbone,
-                          input_scale=args.input_scale, epochs=args.epochs, checkpoint_every_s=args.checkpoint_every_s,
+                          input_scale=args.input_scale, fpn_channels=args.fpn_channels, epochs=args.epochs, checkpoint_every_s=args.checkpoint_every_s,
                           snapshot_every=args.snapshot_every,
                           score_threshold=args.score_threshold, eval_only=args.eval_only,
                           device=args.device)
