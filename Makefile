@@ -15,7 +15,7 @@ RESUME ?=
 VARIANTS ?= $(VARIANT)
 SEEDS  ?= $(SEED)
 
-.PHONY: lock setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-detector-schedule bench-rl bench-replay bench-collect bench-devices clean
+.PHONY: lock setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-detector-train bench-detector-schedule bench-rl bench-replay bench-collect bench-devices clean
 
 $(STAMP): pyproject.toml scripts/setup.sh constraints.txt
 	bash scripts/setup.sh
@@ -94,6 +94,10 @@ bench-dataset: $(STAMP)
 
 bench-detector: $(STAMP)
 	$(PY) benchmarks/detector_inference.py $(ARGS)
+
+## bench-detector-train: s per training step of the cpu preset's model at FPN widths 256 / 128 / 64, side by side
+bench-detector-train: $(STAMP)
+	$(PY) benchmarks/detector_training.py $(ARGS)
 
 ## bench-detector-schedule: AP50 and detection rate against iterations, the snapshots of a run trained with
 ## ARGS="--snapshot-every 250" (make detector) and its last.pt (ARGS="--run artifacts/cpu/detector")

@@ -21,44 +21,15 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from detector_training import step_fn, sync, time_steps  # noqa: E402  (the detector benchmark's training step)
 from rl_updates import PRIV_LAYOUT, batch  # noqa: E402  (the RL benchmark's random batch)
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def detector_step_s(preset: str, device: torch.device, steps: int) -> float:
     from perception.detector_stage import DETECTOR_PRESETS
-    from perception.detector_train import make_optimizer
-    from perception.frcnn import build_model
 
     cfg = DETECTOR_PRESETS[preset]
-    model = build_model(replace(cfg.model, pretrained=False)).to(device).train()
-    opt = make_optimizer(model, cfg.train)
-    rng = np.random.default_rng(0)
-    n = cfg.train.batch_size
-    images = [torch.as_tensor(rng.uniform(0, 1, (3, 64, 64)), dtype=torch.float32, device=device) for _ in range(n)]
-    targets = []
-    for _ in range(n):
-        x, y = rng.uniform(8, 40, 2)
-        targets.append({"boxes": torch.tensor([[x, y, x + 12, y + 12]], dtype=torch.float32, device=device),
-                        "labels": torch.ones(1, dtype=torch.int64, device=device)})
-
-    def step():
-        loss = sum(model(images, targets).values())
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
-    step()
-    _sync(device)
-    t = time.perf_counter()
-    for _ in range(steps):
-        step()
-    _sync(device)
-    return (time.perf_counter() - t) / steps
+    return time_steps(step_fn(cfg.model, cfg.train, device), device, steps)
 
 
 def rl_update_s(preset: str, device: torch.device, updates: int) -> float:
@@ -71,11 +42,11 @@ def rl_update_s(preset: str, device: torch.device, updates: int) -> float:
     b = batch(p.ddpg.batch_size, np.random.default_rng(0))
     for _ in range(3):
         agent.update(b)
-    _sync(device)
+    sync(device)
     t = time.perf_counter()
     for _ in range(updates):
         agent.update(b)
-    _sync(device)
+    sync(device)
     return (time.perf_counter() - t) / updates
 
 

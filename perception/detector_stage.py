@@ -56,15 +56,18 @@ class DetectorPreset:
     """The dataset preset it trains on (artifacts/<dataset_preset>/dataset)."""
 
 
-LEAN = dict(box_batch_size_per_image=32, rpn_post_nms_top_n_train=100)
+#: one small object per image: few ROIs, and a 64-wide FPN (the FPN and RPN convs at torchvision's 256 cost
+#: more than the ResNet-18 under them at 128 px; README, "Detector, cpu preset": 64 wide trains 2.7x faster and
+#: localises as well)
+LEAN = dict(box_batch_size_per_image=32, rpn_post_nms_top_n_train=100, fpn_channels=64)
 DETECTOR_PRESETS = {
     "smoke": DetectorPreset(
         DetectorModelConfig(backbone="resnet18", input_scale=1, box_head_dim=128, **LEAN),
         TrainConfig(epochs=2, batch_size=8, iters_per_epoch=3, warmup_iters=2),
         score_threshold=0.5, dataset_preset="smoke"),
-    # The strongest this 2-core machine trains in under an hour: ResNet-18 FPN from scratch at
-    # 2x (128 px), a narrow box head, AdamW + cosine (9 images/s measured here), 3 epochs (1,500
-    # iterations): 2 epochs cost the policies in the loop 2.2 points of success (README, "Detector, cpu preset").
+    # ResNet-18 FPN from scratch at 2x (128 px), a narrow FPN and box head, AdamW + cosine, 3 epochs (1,500
+    # iterations; 0.8 s each on 2 cores): 2 epochs cost the policies in the loop 2.2 points of success with the
+    # 256-wide FPN (README, "Detector, cpu preset").
     "cpu": DetectorPreset(
         DetectorModelConfig(backbone="resnet18", input_scale=2, box_head_dim=256, **LEAN),
         TrainConfig(epochs=3, batch_size=16, lr=1e-3, warmup_iters=200),
@@ -106,10 +109,10 @@ def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None 
     """The preset ``preset`` (a key of DETECTOR_PRESETS) changed by a command line's overrides, as `make
     detector` trains it: ``seed`` into the training config; ``backbone``; init weights (``weights``, a local
     torchvision .pth or detectron2 .pkl, or ``torchvision_coco``) make the model pretrained with torchvision's
-    1024-wide box head (and a .pkl the detectron2 stem and pixel normalisation), none make it train from
+    1024-wide box head and 256-wide FPN (and a .pkl the detectron2 stem and pixel normalisation), none make it train from
     scratch with no heads-only epochs; ``input_scale`` (the 64 px image is resized to 64 * input_scale px inside
     the network; the anchors scale with it); ``fpn_channels`` (the width of the FPN, RPN head and ROI
-    features; pretrained weights need torchvision's 256); ``epochs``, ``checkpoint_every_s``, ``score_threshold``,
+    features; with init weights torchvision's 256 unless given); ``epochs``, ``checkpoint_every_s``, ``score_threshold``,
     ``snapshot_every`` (TrainConfig.snapshot_every_iters). The paper preset without init weights trains from
     scratch: one line to ``warn``. Raises DetectorSettingError naming the flag and value (an unknown preset or
     backbone, epochs < 1, a negative or NaN interval, a negative snapshot interval)."""
@@ -135,8 +138,8 @@ def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None 
             raise DetectorSettingError(f"--fpn-channels {fpn_channels}: {e}") from None
     pretrained = bool(weights or torchvision_coco)
     if pretrained:
-        # torchvision's 1024-wide box head, so a COCO detection file fills it too
-        model_cfg = replace(model_cfg, box_head_dim=1024)
+        # torchvision's 1024-wide box head and 256-wide FPN, so a COCO detection file fills them too
+        model_cfg = replace(model_cfg, box_head_dim=1024, fpn_channels=256 if fpn_channels is None else fpn_channels)
     if pretrained != model_cfg.pretrained:
         model_cfg = replace(model_cfg, pretrained=pretrained)
         if not pretrained:

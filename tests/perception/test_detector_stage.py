@@ -36,9 +36,18 @@ def test_input_scale_override_changes_the_internal_size_and_nothing_else():
     assert replace(cfg.model, input_scale=base.input_scale) == base
 
 
+def test_fpn_channels_override_changes_the_fpn_width_and_nothing_else():
+    base = DETECTOR_PRESETS["cpu"].model
+    cfg = resolve_detector_preset("cpu", fpn_channels=32, warn=None)
+    assert cfg.model.fpn_channels == 32
+    assert replace(cfg.model, fpn_channels=base.fpn_channels) == base
+
+
 def test_init_weights_make_the_model_pretrained(tmp_path):
     pth = resolve_detector_preset("cpu", weights=tmp_path / "w.pth", warn=None)
     assert pth.model.pretrained and pth.model.box_head_dim == 1024 and not pth.model.stride_in_1x1
+    assert pth.model.fpn_channels == 256  # torchvision's, whatever the preset's FPN width
+    assert resolve_detector_preset("cpu", weights=tmp_path / "w.pth", fpn_channels=64, warn=None).model.fpn_channels == 64
     pkl = resolve_detector_preset("cpu", weights=tmp_path / "w.pkl", warn=None)
     assert pkl.model.pretrained and pkl.model.stride_in_1x1
     coco = resolve_detector_preset("cpu", backbone="resnet50", torchvision_coco=True, warn=None)
@@ -59,6 +68,7 @@ def test_the_paper_preset_without_weights_trains_from_scratch_and_says_so():
     ({"backbone": "resnet9000"}, ("--backbone", "resnet9000", "choose one of")),
     ({"epochs": 0}, ("--epochs 0", "epochs and batch_size must be >= 1")),
     ({"input_scale": 0}, ("--input-scale 0", "integer >= 1")),
+    ({"fpn_channels": 0}, ("--fpn-channels 0", "integer >= 1")),
     ({"checkpoint_every_s": -5.0}, ("--checkpoint-every-s -5.0", "checkpoint_every_s must be >= 0")),
     ({"checkpoint_every_s": float("nan")}, ("--checkpoint-every-s nan", "checkpoint_every_s must be >= 0")),
     ({"snapshot_every": -1}, ("--snapshot-every -1", "snapshot_every_iters must be >= 0")),

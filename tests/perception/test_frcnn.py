@@ -53,6 +53,35 @@ def test_paper_preset_resnet101_builds_and_takes_a_training_step():
     assert model.rpn.anchor_generator.sizes[:3] == ((16.0,), (32.0,), (64.0,))
 
 
+@pytest.mark.parametrize("backbone", ["resnet18", "mobilenet_v3_large"])
+def test_fpn_channels_set_the_width_of_every_pyramid_map_the_rpn_and_the_roi_features(backbone):
+    cfg = DetectorModelConfig(backbone=backbone, box_head_dim=64, fpn_channels=32)
+    model = _one_step(cfg)
+    model.eval()
+    with torch.no_grad():
+        maps = model.backbone(torch.rand(1, 3, 128, 128))
+    assert len(maps) == (5 if backbone == "resnet18" else 3)  # the same levels as torchvision's 256-wide FPN
+    assert {m.shape[1] for m in maps.values()} == {32}
+    assert model.rpn.head.conv[0][0].in_channels == 32
+    assert model.roi_heads.box_head.fc6.in_features == 32 * 7 * 7
+    wide = build_model(DetectorModelConfig(backbone=backbone, box_head_dim=64))
+    assert wide.backbone.out_channels == 256 and wide.roi_heads.box_head.fc6.in_features == 256 * 7 * 7
+    with pytest.raises(ValueError, match="fpn_channels"):
+        DetectorModelConfig(fpn_channels=0)
+
+
+def test_a_checkpoint_config_saved_before_a_field_existed_is_the_same_model():
+    """A model_config saved before fpn_channels existed builds the 256-wide FPN it was trained with: a run
+    resumes instead of being refused as another model; a config that differs in a field is another model."""
+    cfg = DetectorModelConfig(box_head_dim=256)
+    saved = cfg.to_dict()
+    del saved["fpn_channels"]
+    saved["anchor_sizes_px"] = list(saved["anchor_sizes_px"])  # as a JSON record holds it
+    assert cfg.same_model(saved)
+    assert not DetectorModelConfig(box_head_dim=256, fpn_channels=64).same_model(saved)
+    assert not DetectorModelConfig(box_head_dim=128).same_model(saved)
+
+
 def test_scratch_models_have_trainable_batch_norm():
     model = build_model(DetectorModelConfig(backbone="resnet18", pretrained=False))
     assert isinstance(model.backbone.body.bn1, torch.nn.BatchNorm2d)
