@@ -57,7 +57,7 @@ class DetectorPreset:
 
 
 #: one small object per image: few ROIs, and a 64-wide FPN (the FPN and RPN convs at torchvision's 256 cost
-#: more than the ResNet-18 under them at 128 px; README, "Detector, cpu preset": 64 wide trains 2.7x faster and
+#: more than the ResNet-18 under them at 128 px; README, "Detector, cpu preset": 64 wide trains 2.8x faster and
 #: localises as well)
 LEAN = dict(box_batch_size_per_image=32, rpn_post_nms_top_n_train=100, fpn_channels=64)
 DETECTOR_PRESETS = {
