@@ -1,9 +1,13 @@
-"""Seconds per detector training step (16 images, forward, backward, optimiser step) for the cpu preset's model
-at several FPN widths, side by side in one process, alternating rounds, with the ratio to torchvision's 256-wide
-FPN (the preset before `fpn_channels`). The FPN, the RPN head and the ROI features the box head reads all have
-this width; at 128 px their 3x3 convs on the stride-4 map cost more than the ResNet-18 under them.
+"""Seconds per detector training step (16 images, forward, backward, optimiser step) for the cpu preset's model,
+side by side in one process, alternating rounds, with the ratios between them:
 
-    python benchmarks/detector_training.py [--widths 256 128 64] [--steps 3] [--rounds 3] [--threads 2]
+- FPN 256, torchvision's ROI pooler, NCHW: the preset before `fpn_channels` (stop 35);
+- FPN 64, torchvision's ROI pooler, NCHW: the preset of stop 35;
+- FPN 64 as `build_model` makes it now: `perception.roi_align`'s pooler (the same values, its CPU gradient
+  a few matrix products instead of torchvision's one-threaded loop) and channels-last convolutions;
+- and each extra width of `--widths` as `build_model` makes it.
+
+    python benchmarks/detector_training.py [--widths 128] [--steps 3] [--rounds 3] [--threads 2]
 
 The models are randomly initialised (the weights do not change the time); the inputs are random 64x64 images
 with one box each, as in `benchmarks/devices.py`, which times the same step on CPU and CUDA.
@@ -25,12 +29,20 @@ def sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def step_fn(model_cfg, train_cfg, device: torch.device):
-    """One training step of a fresh model of ``model_cfg`` on a fixed random batch of train_cfg.batch_size."""
+def step_fn(model_cfg, train_cfg, device: torch.device, legacy: bool = False):
+    """One training step of a fresh model of ``model_cfg`` on a fixed random batch of train_cfg.batch_size;
+    ``legacy``: with torchvision's ROI pooler and NCHW convolutions, as `build_model` made it before."""
+    from torchvision.ops import MultiScaleRoIAlign
+
     from perception.detector_train import make_optimizer
     from perception.frcnn import build_model
 
-    model = build_model(replace(model_cfg, pretrained=False)).to(device).train()
+    model = build_model(replace(model_cfg, pretrained=False))
+    if legacy:
+        pool = model.roi_heads.box_roi_pool
+        model.roi_heads.box_roi_pool = MultiScaleRoIAlign(pool.featmap_names, pool.output_size, pool.sampling_ratio)
+        model = model.to(memory_format=torch.contiguous_format)
+    model = model.to(device).train()
     opt = make_optimizer(model, train_cfg)
     rng = np.random.default_rng(0)
     n = train_cfg.batch_size
@@ -66,7 +78,7 @@ def main() -> None:
     from perception.detector_stage import DETECTOR_PRESETS
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--widths", type=int, nargs="+", default=[256, 128, 64], help="FPN widths; the first is the baseline")
+    p.add_argument("--widths", type=int, nargs="*", default=[], help="more FPN widths, built as now")
     p.add_argument("--steps", type=int, default=3, help="timed steps per model and round")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
@@ -75,19 +87,25 @@ def main() -> None:
     torch.set_flush_denormal(True)  # as the detector stage trains
     cpu = torch.device("cpu")
     preset = DETECTOR_PRESETS["cpu"]
+    width = preset.model.fpn_channels
     print(f"cpu preset: {preset.model.backbone} x{preset.model.input_scale} ({preset.model.internal_size_px} px), "
-          f"FPN {preset.model.fpn_channels} wide, batch {preset.train.batch_size}, {args.threads} threads")
-    steps = {w: step_fn(replace(preset.model, fpn_channels=w), preset.train, cpu) for w in args.widths}
-    times: dict[int, list[float]] = {w: [] for w in args.widths}
+          f"FPN {width} wide, batch {preset.train.batch_size}, {args.threads} threads")
+    variants = {"FPN 256, torchvision pooler, NCHW": (256, True),
+                f"FPN {width}, torchvision pooler, NCHW": (width, True),
+                f"FPN {width}, now": (width, False)}
+    variants |= {f"FPN {w}, now": (w, False) for w in args.widths}
+    steps = {name: step_fn(replace(preset.model, fpn_channels=w), preset.train, cpu, legacy=legacy)
+             for name, (w, legacy) in variants.items()}
+    times: dict[str, list[float]] = {name: [] for name in steps}
     for _ in range(args.rounds):
-        for w, step in steps.items():
-            times[w].append(time_steps(step, cpu, args.steps))
-    base = statistics.median(times[args.widths[0]])
-    for w in args.widths:
-        med = statistics.median(times[w])
-        runs = " ".join(f"{t:.2f}" for t in times[w])
-        print(f"FPN {w:4d}: {med:.2f} s per step (rounds: {runs}); x{base / med:.2f} against FPN {args.widths[0]}; "
-              f"1,500 iterations: {1500 * med / 60:.1f} min")
+        for name, step in steps.items():
+            times[name].append(time_steps(step, cpu, args.steps))
+    med = {name: statistics.median(t) for name, t in times.items()}
+    first, second = list(med)[:2]
+    for name, t in med.items():
+        runs = " ".join(f"{x:.2f}" for x in times[name])
+        print(f"{name:38s} {t:.3f} s per step (rounds: {runs}); x{med[first] / t:.2f} against the first, "
+              f"x{med[second] / t:.2f} against the second; 1,500 iterations: {1500 * t / 60:.1f} min")
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from perception.detector import Detection, Frame
+from perception.roi_align import FastGradMultiScaleRoIAlign
 
 #: detectron2's ImageNet/COCO ResNets take BGR images in 0-255 minus this mean, std 1.
 DETECTRON2_PIXEL_MEAN_RGB = (123.675 / 255, 116.28 / 255, 103.53 / 255)
@@ -108,7 +109,8 @@ class DetectorModelConfig:
 
 
 def build_model(cfg: DetectorModelConfig) -> FasterRCNN:
-    """A Faster R-CNN with ``cfg.backbone`` + FPN, randomly initialised (load weights after)."""
+    """A Faster R-CNN with ``cfg.backbone`` + FPN, randomly initialised (load weights after), its
+    convolutions channels-last and its ROI pooler ``perception.roi_align``'s."""
     norm = FrozenBatchNorm2d if cfg.pretrained else nn.BatchNorm2d
     trainable = cfg.trainable_backbone_layers
     if cfg.backbone.startswith("resnet"):
@@ -134,7 +136,7 @@ def build_model(cfg: DetectorModelConfig) -> FasterRCNN:
     box_head = None
     if cfg.box_head_dim != 1024:
         box_head = TwoMLPHead(backbone.out_channels * 7 * 7, cfg.box_head_dim)
-    return FasterRCNN(
+    model = FasterRCNN(
         backbone, num_classes=cfg.num_classes if box_head is None else None, min_size=size, max_size=size,
         image_mean=list(cfg.image_mean), image_std=list(cfg.image_std), rpn_anchor_generator=anchors,
         rpn_pre_nms_top_n_train=cfg.rpn_pre_nms_top_n_train, rpn_post_nms_top_n_train=cfg.rpn_post_nms_top_n_train,
@@ -142,7 +144,12 @@ def build_model(cfg: DetectorModelConfig) -> FasterRCNN:
         rpn_batch_size_per_image=cfg.rpn_batch_size_per_image, box_batch_size_per_image=cfg.box_batch_size_per_image,
         box_detections_per_img=cfg.box_detections_per_img, box_score_thresh=cfg.box_score_thresh,
         box_head=box_head, box_predictor=None if box_head is None else FastRCNNPredictor(cfg.box_head_dim, cfg.num_classes),
+        # torchvision's pooler (its default: levels 0-3, 7 x 7, 2 samples), with a multi-threaded CPU gradient
+        box_roi_pool=FastGradMultiScaleRoIAlign(featmap_names=["0", "1", "2", "3"], output_size=7, sampling_ratio=2),
     )
+    # channels-last convolutions: a training step x1.05-1.06 and inference ~x1.1 faster on CPU (README,
+    # "Detector, cpu preset"); loading a state dict keeps the layout, and the weights are the same numbers
+    return model.to(memory_format=torch.channels_last)
 
 
 def _move_stride_to_1x1(body: nn.Module) -> None:
