@@ -144,10 +144,13 @@ def build_model(cfg: DetectorModelConfig) -> FasterRCNN:
         rpn_batch_size_per_image=cfg.rpn_batch_size_per_image, box_batch_size_per_image=cfg.box_batch_size_per_image,
         box_detections_per_img=cfg.box_detections_per_img, box_score_thresh=cfg.box_score_thresh,
         box_head=box_head, box_predictor=None if box_head is None else FastRCNNPredictor(cfg.box_head_dim, cfg.num_classes),
-        # torchvision's pooler (its default: levels 0-3, 7 x 7, 2 samples), with a multi-threaded CPU gradient
-        box_roi_pool=FastGradMultiScaleRoIAlign(featmap_names=["0", "1", "2", "3"], output_size=7, sampling_ratio=2),
     )
-    # channels-last convolutions: a training step x1.05-1.06 and inference ~x1.1 faster on CPU (README,
+    # torchvision's default pooler (its levels, output size and sampling) with a matrix-product CPU gradient
+    pool = model.roi_heads.box_roi_pool
+    model.roi_heads.box_roi_pool = FastGradMultiScaleRoIAlign(
+        pool.featmap_names, pool.output_size, pool.sampling_ratio,
+        canonical_scale=pool.canonical_scale, canonical_level=pool.canonical_level)
+    # channels-last convolutions: a training step x1.05-1.06 and batch-32 inference ~x1.1 faster on CPU (README,
     # "Detector, cpu preset"); loading a state dict keeps the layout, and the weights are the same numbers
     return model.to(memory_format=torch.channels_last)
 
