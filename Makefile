@@ -15,7 +15,7 @@ RESUME ?=
 VARIANTS ?= $(VARIANT)
 SEEDS  ?= $(SEED)
 
-.PHONY: lock setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-detector-train bench-detector-schedule bench-rl bench-replay bench-collect bench-devices clean
+.PHONY: lock setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-detector-train bench-detector-schedule bench-rl bench-replay bench-collect bench-devices bench-allocator clean
 
 $(STAMP): pyproject.toml scripts/setup.sh constraints.txt
 	bash scripts/setup.sh
@@ -79,6 +79,10 @@ bench-rl: $(STAMP)
 ## bench-collect: env steps/s collecting with the policy in the loop, first wave's lockstep loop vs episode workers
 bench-collect: $(STAMP)
 	$(PY) benchmarks/collection.py $(ARGS)
+
+## bench-allocator: RL update and detector training step with glibc's allocator defaults vs freed memory kept
+bench-allocator: $(STAMP)
+	$(PY) benchmarks/allocator.py $(ARGS)
 
 ## bench-devices: detector training step and RL update, CPU vs CUDA side by side (CPU rows only without a GPU)
 bench-devices: $(STAMP)

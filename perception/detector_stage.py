@@ -20,7 +20,7 @@ import torch
 
 from data.io import replace_atomically, repo_relative, run_info, write_bytes, write_json
 from perception.coco_data import CocoCubeDataset
-from perception.devices import resolve_device
+from perception.devices import keep_freed_host_memory, resolve_device
 from perception.detector_train import (
     CHECKPOINT_NAME, SNAPSHOT_DIR, VISIBILITY_BINS, TrainConfig, calibrate, coco_ap, detection_by_size, fit,
     iterations_per_epoch, latest_checkpoint, per_image_outcomes, predict, rate_by_visibility, threshold_sweep,
@@ -226,6 +226,7 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
     dataset_root, out = Path(dataset_root), Path(out)
     device = resolve_device(device)
     torch.set_flush_denormal(True)
+    keep_freed_host_memory()
     torch.manual_seed(seed)
     train = CocoCubeDataset(dataset_root, "train")  # fit() draws the flips from (seed, epoch)
     val = CocoCubeDataset(dataset_root, "val")

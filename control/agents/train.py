@@ -33,6 +33,7 @@ from control.agents import replay_store
 from control.agents.collect import Collector, EpisodeResult, EpisodeTask, exploration_seed
 from control.agents.replay import Episode, EpisodeReplay, her_goal_index
 from data.io import link_or_copy, save_torch, write_text
+from perception.devices import keep_freed_host_memory
 
 CHECKPOINT_VERSION = 1
 
@@ -263,6 +264,7 @@ class Trainer:
     def train(self, progress: Callable | None = None) -> list[dict]:
         torch.set_num_threads(self.loop.torch_threads)
         torch.set_flush_denormal(True)  # denormals slow CPU kernels as weights train
+        keep_freed_host_memory()  # every update's activations without page faults (perception.devices)
         loop, history = self.loop, []
         collector = Collector(self.make_env, self.agent, loop.n_envs, loop.vectorization, self.replay.cfg.info_keys)
         from torch.utils.tensorboard import SummaryWriter
