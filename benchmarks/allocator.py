@@ -6,7 +6,10 @@ glibc's defaults and one with freed memory kept, each timing the same steps afte
 
 Workloads (cpu preset, 2 threads): ``rl-update`` one DDPG update of cam-active-abstr with the privileged
 critic, batch 256, compiled as the preset compiles it (the first process compiles, the next find the
-inductor cache); ``detector-step`` one training step of the detector, 16 random images. A fresh process
+inductor cache); ``detector-step`` one training step of the detector, 16 random images;
+``detector-inference`` the detector on one 64x64 image (as the real-detector evaluation runs it each env
+step; random weights); ``collect-episode`` one exploring episode of cam-active-abstr on the no-distractor
+env, one thread (a collection worker's work; the episodes' seeds are the same on both sides). A fresh process
 per timing, because glibc's defaults cannot be restored inside a process once changed (its mmap
 threshold is adaptive until set). Prints seconds per step of every round, the median of each side, the
 ratio, and the page faults per step.
@@ -26,7 +29,7 @@ from dataclasses import replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-WORKLOADS = ("rl-update", "detector-step")
+WORKLOADS = ("rl-update", "detector-step", "detector-inference", "collect-episode")
 
 
 def make_step(workload: str):
@@ -53,10 +56,36 @@ def make_step(workload: str):
 
         cfg = resolve_detector_preset("cpu", seed=0)
         return step_fn(cfg.model, cfg.train, torch.device("cpu"))
+    if workload == "detector-inference":  # what the real-detector evaluation runs at every env step
+        from perception.detector_stage import resolve_detector_preset
+        from perception.frcnn import FasterRCNNDetector, build_model
+
+        cfg = resolve_detector_preset("cpu", seed=0).model
+        torch.manual_seed(0)
+        det = FasterRCNNDetector(build_model(replace(cfg, pretrained=False)).eval(), cfg, 0.0)
+        image = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+        return lambda: det.predict([image])
+    if workload == "collect-episode":  # what a collection worker runs (one thread, cam-active-abstr acting)
+        import functools
+
+        import gymnasium as gym
+
+        from control.agents.collect import EpisodeTask, run_episode
+        from control.experiments import PRESET_CONFIGS, make_agent
+
+        p = PRESET_CONFIGS["cpu"]
+        make_env = functools.partial(gym.make, "control.envs:OccludedPush-v0", privileged_state=True)
+        env = make_env()
+        agent = make_agent(replace(p.agent, architecture="cam-active-abstr"), p.ddpg, env, seed=0)
+        seeds = iter(range(1000, 10**6))
+        return lambda: run_episode(env, agent, EpisodeTask(next(seeds), 0, explore=True))
     raise ValueError(f"unknown workload {workload!r}; choose from {', '.join(WORKLOADS)}")
 
 
 def child(workload: str, keep: bool, steps: int, warmup: int, threads: int) -> None:
+    if workload == "collect-episode":
+        os.environ.setdefault("LP_NUM_THREADS", "1")  # as the Collector's workers render
+        threads = 1
     import torch
 
     from perception.devices import keep_freed_host_memory
@@ -102,7 +131,8 @@ def main() -> None:
                 if out.returncode:
                     raise SystemExit(f"{workload} ({mode}) failed:\n{out.stderr[-2000:]}")
                 rows[name].append(json.loads(out.stdout.strip().splitlines()[-1]))
-        print(f"{workload}, {args.threads} threads, {args.rounds} rounds x {args.steps} steps (fresh process each):")
+        threads = 1 if workload == "collect-episode" else args.threads
+        print(f"{workload}, {threads} thread(s), {args.rounds} rounds x {args.steps} steps (fresh process each):")
         med = {}
         for name, runs in rows.items():
             med[name] = statistics.median(x["s_per_step"] for x in runs)

@@ -26,7 +26,6 @@ import numpy as np
 import torch
 
 from control.agents.replay import Episode
-from perception.devices import keep_freed_host_memory
 
 
 @dataclass(frozen=True)
@@ -118,7 +117,6 @@ def _worker(conn, make_env: Callable, agent_args: dict | None, info_keys: tuple[
         os.environ.setdefault("LP_NUM_THREADS", WORKER_RENDER_THREADS)  # before the env makes a GL context
         torch.set_num_threads(threads)
         torch.set_flush_denormal(True)
-        keep_freed_host_memory()
         from control.agents.ddpg import DDPGAgent
 
         env = make_env()
