@@ -169,6 +169,13 @@ class Collector:
         """The tasks' episodes with the agent's policy as it is now, in the order of ``tasks``."""
         if self._env is not None:
             return [run_episode(self._env, self.agent, t, self.info_keys) for t in tasks]
+        try:
+            return self._run_async(tasks)
+        except (EOFError, OSError):  # a closed pipe (EOF), or one reset or broken by a process that is gone
+            raise CollectorError("a collection worker died (out of memory, or killed); rerun to resume "
+                                 "from the last checkpoint") from None
+
+    def _run_async(self, tasks: list[EpisodeTask]) -> list[EpisodeResult]:
         if self.agent is not None:
             weights = self.agent.acting_state()
             for c in self._conns:
@@ -182,11 +189,7 @@ class Collector:
                 busy[c] = True
         while busy:
             for c in wait(list(busy)):
-                try:
-                    kind, payload = c.recv()
-                except EOFError:
-                    raise CollectorError("a collection worker died (out of memory, or killed); rerun to resume "
-                                         "from the last checkpoint") from None
+                kind, payload = c.recv()
                 if kind == "error":
                     raise CollectorError(f"a collection worker failed:\n{payload}")
                 index, result = payload

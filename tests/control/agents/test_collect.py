@@ -97,6 +97,18 @@ def test_a_failing_worker_raises_with_its_traceback():
             c.run(_tasks(2))
 
 
+def _dying_env():
+    import os
+
+    os._exit(3)  # the worker's process ends at once (as when killed, or out of memory), its messages unread
+
+
+def test_a_worker_that_dies_is_reported_as_dead_with_what_to_do():
+    with Collector(_dying_env, _agent(), 2, "async") as c:
+        with pytest.raises(CollectorError, match="died .*rerun to resume"):
+            c.run(_tasks(4))
+
+
 def test_an_acting_copy_acts_as_the_agent():
     agent = _agent()
     agent.update_normalizers(np.random.default_rng(0).normal(size=(20, 2)), np.zeros((20, 2)), None)
