@@ -29,6 +29,7 @@ from dataclasses import replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))  # rl_updates, detector_training: their batch and step builders
 WORKLOADS = ("rl-update", "detector-step", "detector-inference", "collect-episode")
 
 
@@ -37,7 +38,6 @@ def make_step(workload: str):
     import torch
 
     if workload == "rl-update":
-        sys.path.insert(0, str(REPO / "benchmarks"))
         from rl_updates import PRIV_LAYOUT, batch
 
         from control.agents import DDPGAgent, ObservationLayout
@@ -49,7 +49,6 @@ def make_step(workload: str):
         b = batch(p.ddpg.batch_size, np.random.default_rng(0))
         return lambda: agent.update(b)
     if workload == "detector-step":
-        sys.path.insert(0, str(REPO / "benchmarks"))
         from detector_training import step_fn
 
         from perception.detector_stage import resolve_detector_preset

@@ -51,8 +51,7 @@ class LockstepCollector:
         self.envs = AsyncVectorEnv([make_env] * n_workers, autoreset_mode=AutoresetMode.SAME_STEP, context="spawn")
 
     def run(self, tasks):
-        from control.agents.collect import EpisodeResult
-        from control.agents.replay import Episode
+        from control.agents.collect import EpisodeResult, episode_from_rows
 
         n, results = self.envs.num_envs, []
         for start in range(0, len(tasks), n):
@@ -66,9 +65,9 @@ class LockstepCollector:
                 r["img"].append(obs["image"][i]); r["priv"].append(obs["privileged"][i])
             done, succ, ret = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n)
             done[len(group):] = True
-            while not done.all():
-                explore = [t.explore for t in group]
-                actions = self.agent.act(obs["observation"], obs["desired_goal"], obs["image"], explore[0], rng=rngs[0])
+            while not done.all():  # one batched forward for the group (a group is all training or all evaluation)
+                actions = self.agent.act(obs["observation"], obs["desired_goal"], obs["image"], group[0].explore,
+                                         rng=rngs[0])
                 for i, t in enumerate(group):  # warm-up episodes act at random, as the Collector's do
                     if t.random_actions:
                         actions[i] = rngs[i].uniform(-1, 1, actions.shape[1])
@@ -88,12 +87,8 @@ class LockstepCollector:
                     ret[i] += reward[i]
                     succ[i] |= bool(inf["is_success"][i])
                 done |= term | trunc
-            for i, r in enumerate(rows):
-                ep = Episode(obs=np.array(r["obs"], np.float32), achieved_goal=np.array(r["ag"], np.float32),
-                             desired_goal=np.array(r["goal"], np.float32), action=np.array(r["action"], np.float32),
-                             info={k: np.array(v, np.float32) for k, v in info_rows[i].items()},
-                             image=np.array(r["img"], np.uint8), privileged=np.array(r["priv"], np.float32))
-                results.append(EpisodeResult(ep, bool(succ[i]), float(ret[i])))
+            results += [EpisodeResult(episode_from_rows(r, info_rows[i]), bool(succ[i]), float(ret[i]))
+                        for i, r in enumerate(rows)]
         return results
 
     def close(self):

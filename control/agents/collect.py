@@ -94,12 +94,17 @@ def run_episode(env, agent, task: EpisodeTask, info_keys: tuple[str, ...] = ()) 
             det.append(float(info["detected"]))
         if terminated or truncated:
             break
-    episode = Episode(obs=np.array(rows["obs"], np.float32), achieved_goal=np.array(rows["ag"], np.float32),
-                      desired_goal=np.array(rows["goal"], np.float32), action=np.array(rows["action"], np.float32),
-                      info={k: np.array(v, np.float32) for k, v in info_rows.items()},
-                      image=np.array(rows["img"], np.uint8) if has_image else None,
-                      privileged=np.array(rows["priv"], np.float32) if has_priv else None)
-    return EpisodeResult(episode, success, ret, vis, det)
+    return EpisodeResult(episode_from_rows(rows, info_rows), success, ret, vis, det)
+
+
+def episode_from_rows(rows: dict, info_rows: dict) -> Episode:
+    """An Episode from per-step lists: rows "obs", "ag" (T + 1 each), "goal", "action" (T each), "img" and
+    "priv" (T + 1, or None where the env has none); ``info_rows``: info key -> T floats."""
+    return Episode(obs=np.array(rows["obs"], np.float32), achieved_goal=np.array(rows["ag"], np.float32),
+                   desired_goal=np.array(rows["goal"], np.float32), action=np.array(rows["action"], np.float32),
+                   info={k: np.array(v, np.float32) for k, v in info_rows.items()},
+                   image=np.array(rows["img"], np.uint8) if rows["img"] is not None else None,
+                   privileged=np.array(rows["priv"], np.float32) if rows["priv"] is not None else None)
 
 
 class CollectorError(RuntimeError):
