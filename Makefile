@@ -15,7 +15,7 @@ RESUME ?=
 VARIANTS ?= $(VARIANT)
 SEEDS  ?= $(SEED)
 
-.PHONY: lock setup test test-slow demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-detector-train bench-detector-schedule bench-rl bench-replay bench-collect bench-devices bench-allocator clean
+.PHONY: lock setup test test-slow docs demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-detector-train bench-detector-schedule bench-rl bench-replay bench-collect bench-devices bench-allocator clean
 
 $(STAMP): pyproject.toml scripts/setup.sh constraints.txt
 	bash scripts/setup.sh
@@ -30,9 +30,13 @@ lock: $(STAMP)
 	mv constraints.txt.new constraints.txt
 	@echo "constraints.txt: $$(grep -vc '^#' constraints.txt) pinned packages; commit it"
 
-## test: the fast test suite (a minute or two on 2 cores)
+## test: the fast test suite (about 6 min on 2 cores)
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
+
+## docs: docs/results.md, docs/benchmarks.md and README's result tables from the files under results/
+docs: $(STAMP)
+	$(PY) -m pipelines.docs
 
 ## test-slow: the long checks only (the learner's it-learns check, the rl and detector smoke chains; CI runs them)
 test-slow: $(STAMP)
@@ -76,7 +80,7 @@ rl: $(STAMP)
 bench-rl: $(STAMP)
 	$(PY) benchmarks/rl_updates.py
 
-## bench-collect: env steps/s collecting with the policy in the loop, first wave's lockstep loop vs episode workers
+## bench-collect: env steps/s collecting with the policy in the loop, the lockstep AsyncVectorEnv loop vs episode workers
 bench-collect: $(STAMP)
 	$(PY) benchmarks/collection.py $(ARGS)
 

@@ -41,7 +41,7 @@ def make_step(workload: str):
         from rl_updates import PRIV_LAYOUT, batch
 
         from control.agents import DDPGAgent, ObservationLayout
-        from control.experiments import PRESET_CONFIGS
+        from control.experiments.presets import PRESET_CONFIGS
 
         p = PRESET_CONFIGS["cpu"]
         agent = DDPGAgent(replace(p.agent, architecture="cam-active-abstr"), p.ddpg, 7, 2, 4, ObservationLayout(),
@@ -70,7 +70,8 @@ def make_step(workload: str):
         import gymnasium as gym
 
         from control.agents.collect import EpisodeTask, run_episode
-        from control.experiments import PRESET_CONFIGS, make_agent
+        from control.experiments.curriculum import make_agent
+        from control.experiments.presets import PRESET_CONFIGS
 
         p = PRESET_CONFIGS["cpu"]
         make_env = functools.partial(gym.make, "control.envs:OccludedPush-v0", privileged_state=True)

@@ -1,9 +1,10 @@
-"""Env steps/s while collecting with the policy in the loop: the first wave's lockstep loop (a gymnasium
-AsyncVectorEnv, every step one round trip to every env process and one batched actor forward here, envs
-that finish early waiting for the slowest) against `control.agents.collect.Collector` (workers that run
-whole episodes with a CPU copy of the actor), side by side in one run, on the same episodes; the
-workers once with Mesa's llvmpipe at its default of one render thread per core and once at the
-Collector's one per worker.
+"""Env steps/s while collecting with the policy in the loop: the lockstep loop (a gymnasium AsyncVectorEnv,
+the trainer's collection before 91c7d03: every step one round trip to every env process and one batched actor
+forward here, envs that finish early waiting for the slowest) against `control.agents.collect.Collector`
+(workers that run whole episodes with a CPU copy of the actor), side by side in one run, on the same episodes;
+the workers once with Mesa's llvmpipe at its default of one render thread per core and once at the
+Collector's one per worker. (results/collection_benchmark.txt was run at ac22cc0, whose lockstep row had
+another label; it carries this one.)
 
     python benchmarks/collection.py [--episodes 60] [--workers 2]
 
@@ -31,7 +32,8 @@ from control.agents.collect import Collector, EpisodeTask
 
 
 def lockstep_collect(envs, agent, seeds: list[int], rng) -> int:
-    """The first wave's `run_episodes`: rounds of n envs in lockstep; returns the env steps taken."""
+    """The lockstep `run_episodes` (the trainer's collection before 91c7d03): rounds of n envs in lockstep;
+    returns the env steps taken."""
     n, steps = envs.num_envs, 0
     for start in range(0, len(seeds), n):
         obs, _ = envs.reset(seed=seeds[start:start + n])
@@ -47,7 +49,9 @@ def lockstep_collect(envs, agent, seeds: list[int], rng) -> int:
 def bench(env_id: str, variant: str, episodes: int, workers: int) -> dict:
     from dataclasses import replace
 
-    from control.experiments import PRESET_CONFIGS, VARIANTS, make_agent
+    from control.experiments.curriculum import make_agent
+    from control.experiments.presets import PRESET_CONFIGS
+    from control.experiments.variants import VARIANTS
     from gymnasium.vector import AsyncVectorEnv, AutoresetMode
 
     preset = PRESET_CONFIGS["cpu"]
@@ -64,7 +68,7 @@ def bench(env_id: str, variant: str, episodes: int, workers: int) -> dict:
     lockstep_collect(envs, agent, seeds[:workers], np.random.default_rng(0))  # warm-up: processes, GL, caches
     t = time.perf_counter()
     steps = lockstep_collect(envs, agent, seeds, np.random.default_rng(0))
-    out["lockstep (first wave)"] = (steps, time.perf_counter() - t)
+    out["lockstep (AsyncVectorEnv)"] = (steps, time.perf_counter() - t)
     envs.close()
 
     tasks = [EpisodeTask(s, s, explore=True) for s in seeds]

@@ -1,8 +1,8 @@
 """Seconds per detector training step (16 images, forward, backward, optimiser step) for the cpu preset's model,
 side by side in one process, alternating rounds, with the ratios between them:
 
-- FPN 256, torchvision's ROI pooler, NCHW: the preset before `fpn_channels` (stop 35);
-- FPN 64, torchvision's ROI pooler, NCHW: the preset of stop 35;
+- FPN 256, torchvision's ROI pooler, NCHW: the cpu preset before its 64-wide FPN (d20553d);
+- FPN 64, torchvision's ROI pooler, NCHW: the cpu preset from d20553d until `perception.roi_align` (312a896);
 - FPN 64 as `build_model` makes it now: `perception.roi_align`'s pooler (the same values, its CPU gradient
   a few matrix products instead of torchvision's one-threaded loop) and channels-last convolutions;
 - and each extra width of `--widths` as `build_model` makes it.

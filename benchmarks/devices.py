@@ -4,7 +4,7 @@
     python benchmarks/devices.py [--steps 5] [--updates 30] [--threads N]
 
 Runs anywhere; without a GPU it prints the CPU rows and says that CUDA is absent. The models are the
-presets' (`perception.detector_stage.DETECTOR_PRESETS`, `control.experiments.PRESET_CONFIGS`), randomly
+presets' (`perception.detector_stage.DETECTOR_PRESETS`, `control.experiments.presets.PRESET_CONFIGS`), randomly
 initialised (no download: the weights do not change the time); the inputs are random 64x64 images with one
 box each (detector) and a random replay batch (RL).
 """
@@ -34,7 +34,7 @@ def detector_step_s(preset: str, device: torch.device, steps: int) -> float:
 
 def rl_update_s(preset: str, device: torch.device, updates: int) -> float:
     from control.agents import DDPGAgent, ObservationLayout
-    from control.experiments import PRESET_CONFIGS
+    from control.experiments.presets import PRESET_CONFIGS
 
     p = PRESET_CONFIGS[preset]
     agent = DDPGAgent(replace(p.agent, architecture="cam-active-abstr"), p.ddpg, 7, 2, 4, ObservationLayout(),

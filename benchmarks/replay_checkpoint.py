@@ -35,7 +35,7 @@ OBS, GOAL, ACTION, PRIVILEGED, STEPS = 7, 2, 4, 20, 20
 
 def cpu_preset_episodes_per_epoch() -> tuple[int, int]:
     """(episodes per epoch, replay capacity in episodes) of the cpu preset's image stages."""
-    from control.experiments import PRESET_CONFIGS
+    from control.experiments.presets import PRESET_CONFIGS
 
     p = PRESET_CONFIGS["cpu"]
     return p.loop.cycles_per_epoch * p.loop.episodes_per_cycle, p.her.capacity_transitions // STEPS

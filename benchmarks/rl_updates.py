@@ -63,7 +63,7 @@ def profile_cpu_preset_update(updates: int) -> None:
     """Where an update of the cpu preset's learner (cam-active-abstr, privileged critic) spends its time."""
     from torch.profiler import ProfilerActivity, profile
 
-    from control.experiments import PRESET_CONFIGS
+    from control.experiments.presets import PRESET_CONFIGS
 
     torch.set_flush_denormal(True)
     p = PRESET_CONFIGS["cpu"]
@@ -92,7 +92,7 @@ def compare_compiled(updates: int) -> None:
     """An update at the cpu preset (cam-static and cam-active-abstr, privileged critic), eager and with
     ``DDPGConfig.compile_updates``, on the same batch, alternating twice; the first compiled updates
     (compilation) are timed apart."""
-    from control.experiments import PRESET_CONFIGS
+    from control.experiments.presets import PRESET_CONFIGS
 
     p = PRESET_CONFIGS["cpu"]
     b = batch(p.ddpg.batch_size, np.random.default_rng(0))
@@ -116,6 +116,35 @@ def compare_compiled(updates: int) -> None:
               f"compile_updates {1e3 / c:.1f} ms (x{c / e:.2f}; best of 2 x {updates} updates each)")
 
 
+def compare_precision(updates: int, rounds: int = 3) -> None:
+    """An update at the cpu preset (cam-static, cam-active-abstr; compiled as the preset runs it), with
+    ``DDPGConfig.precision`` fp32 and bf16, on the same batch and the same initial weights, alternating
+    ``rounds`` times; the first updates (compilation) are not timed."""
+    from control.experiments.presets import PRESET_CONFIGS
+    from perception.devices import keep_freed_host_memory, native_bf16
+
+    keep_freed_host_memory()
+    torch.set_flush_denormal(True)
+    p = PRESET_CONFIGS["cpu"]
+    b = batch(p.ddpg.batch_size, np.random.default_rng(0))
+    print(f"native bf16 on this CPU: {native_bf16(torch.device('cpu'))}")
+    for arch in ("cam-static", "cam-active-abstr"):
+        agents = {prec: DDPGAgent(replace(p.agent, architecture=arch), replace(p.ddpg, precision=prec),
+                                  7, 2, 4, ObservationLayout(), (64, 64, 3), seed=0,
+                                  privileged_layout=PRIV_LAYOUT, privileged_dim=20) for prec in ("fp32", "bf16")}
+        for a in agents.values():
+            a.update(b)
+            a.update(b)
+        ms = {prec: [] for prec in agents}
+        for _ in range(rounds):
+            for prec, a in agents.items():
+                ms[prec].append(1e3 / time_updates(a, b, updates))
+        f, h = np.median(ms["fp32"]), np.median(ms["bf16"])
+        print(f"cpu preset update, {arch}, batch {p.ddpg.batch_size}, compiled={p.ddpg.compile_updates}: "
+              f"fp32 {' / '.join(f'{m:.1f}' for m in ms['fp32'])} ms, bf16 {' / '.join(f'{m:.1f}' for m in ms['bf16'])} ms; "
+              f"bf16 x{f / h:.2f} faster (medians of {rounds} x {updates} updates)")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--updates", type=int, default=30)
@@ -123,6 +152,8 @@ def main() -> None:
     p.add_argument("--skip-training", action="store_true")
     p.add_argument("--compile", action="store_true",
                    help="only time an update at the cpu preset (cam-static, cam-active-abstr), eager vs ddpg.compile_updates, and exit")
+    p.add_argument("--precision", action="store_true",
+                   help="only time an update at the cpu preset, ddpg.precision fp32 vs bf16 side by side, and exit")
     p.add_argument("--profile", action="store_true",
                    help="only profile an update at the cpu preset (torch.profiler, operators by CPU time) and exit")
     args = p.parse_args()
@@ -132,6 +163,9 @@ def main() -> None:
         return
     if args.compile:
         compare_compiled(args.updates)
+        return
+    if args.precision:
+        compare_precision(args.updates)
         return
     b = batch(128, np.random.default_rng(0))
     variants = {
@@ -161,7 +195,9 @@ def main() -> None:
 
     if args.skip_training:
         return
-    from control.experiments import PRESET_CONFIGS, VARIANTS, build_stage
+    from control.experiments.curriculum import build_stage
+    from control.experiments.presets import PRESET_CONFIGS
+    from control.experiments.variants import VARIANTS
 
     preset = PRESET_CONFIGS["cpu"]
     preset = replace(preset, loop=replace(preset.loop, epochs=1, cycles_per_epoch=2, eval_episodes=2))

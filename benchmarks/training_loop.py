@@ -1,23 +1,25 @@
 """Training throughput of the whole loop (collect a cycle's episodes, then its updates) at the cpu preset's
-settings, the first wave's loop against today's, side by side in one run: env steps trained per second of
-collection + updates, evaluation left out.
+settings, the lockstep AsyncVectorEnv loop with eager updates against episode workers with compiled updates,
+side by side in one run: env steps trained per second of collection + updates, evaluation left out.
 
-    python benchmarks/training_loop.py [--rounds 2] [--cycles 2]
+    python benchmarks/training_loop.py [--rounds 2] [--cycles 2] [--sides lockstep-eager workers-compiled ...]
 
 The run: cam-active-abstr's first curriculum stage (static camera, no distractors) at the cpu preset, its 20
 episodes and 80 updates per cycle at batch 256, seed 0, on 2 cores. Each side is a fresh process that trains
 two epochs of ``--cycles`` cycles with the preset's Trainer and reports the second (the first holds the
 processes' start, compilation and the replay's first fill). Sides, in each round:
 
-- **first wave**: lockstep collection (a gymnasium AsyncVectorEnv of 2 envs, every step one round trip to both
-  and one batched actor forward in the trainer; a round waits for its slowest episode), eager updates,
+- ``lockstep-eager``: lockstep collection (a gymnasium AsyncVectorEnv of 2 envs, every step one round trip to
+  both and one batched actor forward in the trainer; a round waits for its slowest episode), eager updates,
   glibc's allocator defaults;
-- **episode workers + compiled updates**: `control.agents.collect.Collector` and ``ddpg.compile_updates`` (the
-  preset), glibc's defaults;
-- **today's loop**: the same with freed memory kept (`perception.devices.keep_freed_host_memory`).
+- ``workers-compiled``: episode workers (`control.agents.collect.Collector`) and compiled updates
+  (``ddpg.compile_updates``, the preset's), glibc's defaults;
+- ``workers-compiled-kept-memory``: the same with freed memory kept (`perception.devices.keep_freed_host_memory`,
+  what `make rl` runs).
 
 Both loops run the same episodes' seeds and the same number of updates; the episodes differ only where the
-policies do. The target of issue 10 (3x the first wave) is printed beside the ratio.
+policies do. Each ratio to the first side is printed beside the target of 3x the lockstep-eager loop.
+(results/training_loop_benchmark.txt was run at 4ff69c3, whose SIDES had other labels; its rows carry these.)
 """
 
 from __future__ import annotations
@@ -34,13 +36,13 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-SIDES = {"first-wave": "first wave: lockstep, eager, glibc defaults",
+SIDES = {"lockstep-eager": "lockstep, eager updates, glibc defaults",
          "workers-compiled": "episode workers + compiled updates",
-         "today": "today's loop (+ freed memory kept)"}
+         "workers-compiled-kept-memory": "episode workers + compiled updates + freed memory kept"}
 
 
 class LockstepCollector:
-    """The first wave's collection behind the Collector's interface: rounds of n envs stepped in lockstep
+    """Lockstep collection behind the Collector's interface: rounds of n envs stepped in lockstep
     (gymnasium AsyncVectorEnv), the actor batched over them in this process, a round as long as its
     longest episode."""
 
@@ -99,13 +101,15 @@ def child(side: str, cycles: int) -> None:
     from dataclasses import replace
 
     import control.agents.train as train_mod
-    from control.experiments import PRESET_CONFIGS, VARIANTS, build_stage
+    from control.experiments.curriculum import build_stage
+    from control.experiments.presets import PRESET_CONFIGS
+    from control.experiments.variants import VARIANTS
 
     preset = PRESET_CONFIGS["cpu"]
-    if side == "first-wave":
+    if side == "lockstep-eager":
         train_mod.Collector = LockstepCollector
         preset = replace(preset, ddpg=replace(preset.ddpg, compile_updates=False))
-    if side != "today":
+    if side != "workers-compiled-kept-memory":
         train_mod.keep_freed_host_memory = lambda: False  # glibc's defaults
     stage = VARIANTS["cam-active-abstr"][1][0]  # static camera, no distractors: 80 updates per cycle
     with tempfile.TemporaryDirectory() as d:
@@ -150,7 +154,7 @@ def main() -> None:
         cells = "; ".join(f"{r['env_steps']} steps: collect {r['collect_s']:.1f} s ({r['env_steps'] / r['collect_s']:.0f}/s)"
                           f" + {r['updates']} updates {r['update_s']:.1f} s ({r['updates'] / r['update_s']:.1f}/s)"
                           for r in runs)
-        print(f"  {SIDES[side]:44s} {' '.join(f'{x:6.1f}' for x in rates)} env steps/s trained  [{cells}]")
+        print(f"  {SIDES[side]:54s} {' '.join(f'{x:6.1f}' for x in rates)} env steps/s trained  [{cells}]")
     base = med[args.sides[0]]
     for side in args.sides[1:]:
         print(f"  {SIDES[side]} / {SIDES[args.sides[0]]}: x{med[side] / base:.2f} (medians; target x3.00)")

@@ -33,8 +33,8 @@ class CameraPolicy(str, enum.Enum):
     def parse(cls, value, *, name: str = "camera policy", allowed: Iterable[CameraPolicy] | None = None,
               optional: bool = False, legacy: bool = False, error: type[Exception] = ValueError) -> CameraPolicy | None:
         """``value`` (a CameraPolicy or its string value; None where ``optional``) as a CameraPolicy.
-        ``legacy``: also take the first wave's names (LEGACY_NAMES), as its checkpoints and config.json
-        files store them. Anything else raises ``error`` naming ``name`` and the values it may take."""
+        ``legacy``: also take the names of before 81b3c5d (LEGACY_NAMES), as checkpoints and config.json
+        files of that time store them. Anything else raises ``error`` naming ``name`` and the values it may take."""
         allowed = tuple(cls) if allowed is None else tuple(allowed)
         if value is None and optional:
             return None
@@ -57,8 +57,9 @@ class CameraPolicy(str, enum.Enum):
 #: The values, in order: ('static', 'active', 'random').
 CAMERA_POLICIES: tuple[str, ...] = tuple(p.value for p in CameraPolicy)
 
-#: The first wave's names, before this vocabulary: ArchSpec.camera was 'learned' / 'zero' / 'random',
-#: AgentConfig.camera_override None / 'zero' / 'random' (its checkpoints and config.json files keep them).
+#: The names before this vocabulary (81b3c5d, 2026-12-15): ArchSpec.camera was 'learned' / 'zero' / 'random',
+#: AgentConfig.camera_override None / 'zero' / 'random' (checkpoints and config.json files written before it
+#: keep them, e.g. results/cpu/rl/; docs/changelog.md).
 LEGACY_NAMES: dict[str, CameraPolicy] = {"learned": CameraPolicy.ACTIVE, "zero": CameraPolicy.STATIC}
 
 

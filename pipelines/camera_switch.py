@@ -20,7 +20,7 @@ import numpy as np
 
 from control.agents import AgentConfigError
 from control.camera import CameraPolicy
-from control.evaluation import RecordingDetector, run_episode
+from control.experiments.evaluation import RecordingDetector, run_episode
 from perception.detector import SimulatedDetector
 
 #: label -> (the env's camera_mode, the agent's camera_override). The env executes what the agent gives
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     import torch
 
-    from control.experiments import load_policy
+    from control.experiments.curriculum import load_policy
 
     torch.set_num_threads(2)
     for ck in args.checkpoints:

@@ -15,7 +15,7 @@ artifacts/<preset>/eval/table1.{md,json}. A (variant, seed) already evaluated on
 detector and settings is skipped; the detector is named by its weights (a SHA-256 of its state dict), so a
 detector retrained to the same last.pt evaluates every policy again, and the table counts only the
 evaluations of one detector and settings (it names those it leaves out). The evaluation itself is
-`control.evaluation`.
+`control.experiments.evaluation`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from control.agents import AgentConfigError
-from control.evaluation import EVAL_PRESETS, evaluate_runs, report
+from control.experiments.evaluation import EVAL_PRESETS, evaluate_runs, report
 from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, artifacts_dir, progress
 

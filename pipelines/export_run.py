@@ -1,5 +1,6 @@
 """Copy one `make rl` stage's small results into the repository: progress.csv, config.json and its final
-policy as policy.pt (weights and normalisers, no optimiser state; `control.experiments.load_policy` loads it).
+policy as policy.pt (weights and normalisers, no optimiser state; `control.experiments.curriculum.load_policy`
+loads it).
 
     python -m pipelines.export_run artifacts/cpu/rl/cam-static+x/seed0/static-nodistr results/cpu/learner/cam-static+x/seed0
 
@@ -13,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from control.paper import export_stage
+from control.experiments.export import export_stage
 
 
 def main(argv: list[str] | None = None) -> int:

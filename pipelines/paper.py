@@ -3,14 +3,14 @@ evaluated with the real detector, aggregated into Table 1 and the two panels of 
 
     python -m pipelines.paper --preset cpu --variants cam-static cam-active-abstr --seeds 0 1 [--engine ray|local]
 
-The (variant, seed) cells train as Ray tasks (`control.grid`): on a local Ray that the command starts with
+The (variant, seed) cells train as Ray tasks (`control.experiments.grid`): on a local Ray that the command starts with
 all of this machine's CPUs (--ray-cpus), or on an existing cluster with RAY_ADDRESS=...; each reserves
 --cpus-per-cell CPUs (and a GPU with --device cuda). --engine local trains them one after the other.
 
-Finished stages are skipped and interrupted ones resume (control.experiments.train_curriculum),
-evaluated policies are not evaluated again (control.evaluation). Writes artifacts/<preset>/paper/:
+Finished stages are skipped and interrupted ones resume (control.experiments.curriculum.train_curriculum),
+evaluated policies are not evaluated again (control.experiments.evaluation). Writes artifacts/<preset>/paper/:
 table1.md/.json, fig2.png (success vs env steps, mean with shaded standard error over seeds),
-fig2_curves.csv. The experiment itself is `control.paper.run_paper`.
+fig2_curves.csv. The experiment itself is `control.experiments.paper.run_paper`.
 """
 
 from __future__ import annotations
@@ -19,9 +19,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from control.experiments import user_errors
-from control.grid import ENGINES, GridError
-from control.paper import GRID, export_results, run_paper
+from control.experiments.export import export_results
+from control.experiments.grid import ENGINES, GridError
+from control.experiments.paper import run_paper
+from control.experiments.runs import user_errors
+from control.experiments.variants import GRID
 from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, artifacts_dir, progress
 

@@ -21,9 +21,9 @@ import sys
 import time
 from pathlib import Path
 
-from control.experiments import user_errors
-from control.grid import GridError
-from control.paper import run_paper
+from control.experiments.grid import GridError
+from control.experiments.paper import run_paper
+from control.experiments.runs import user_errors
 from data.generate import DATASET_PRESETS, build_dataset
 from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, artifacts_dir, detector_stage, progress
@@ -49,8 +49,10 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
     from data.generate import open_dataset
     from perception.detector import Detection, Frame, SimulatedDetectorParams
     from perception.detector_stage import DETECTOR_PRESETS
-    from control.evaluation import detectors_for
-    from control.experiments import VARIANTS, load_policy, stage_dir
+    from control.experiments.curriculum import load_policy
+    from control.experiments.evaluation import detectors_for
+    from control.experiments.runs import stage_dir
+    from control.experiments.variants import VARIANTS
 
     root = artifacts_dir(preset)
     checked = []

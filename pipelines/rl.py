@@ -8,7 +8,7 @@ Each stage trains in its own folder artifacts/<preset>/rl/<variant>/seed<k>/<sta
 checkpoint.prev.pt, replay/, progress.csv, tb/, config.json); a stage starts from the previous stage's checkpoint
 (weights + normaliser; replay and optimiser fresh). Rerunning the command skips finished stages and
 resumes an interrupted one from its last epoch. The loop itself is
-`control.experiments.train_curriculum`.
+`control.experiments.curriculum.train_curriculum`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,9 @@ from pathlib import Path
 
 from control.agents import AgentConfigError
 from control.agents.ddpg import NonFiniteLossError
-from control.experiments import VARIANTS, ExperimentError, read_stage_record, train_curriculum
+from control.experiments.curriculum import train_curriculum
+from control.experiments.runs import ExperimentError, read_stage_record
+from control.experiments.variants import VARIANTS
 from perception.devices import DEVICE_CHOICES, DeviceError
 from pipelines.common import PRESETS, artifacts_dir
 

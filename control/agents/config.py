@@ -97,8 +97,8 @@ class AgentConfig:
     camera head that keeps still). With STATIC the camera head's output is zeroed inside the actor and
     exploration is added after it, as in the original: random exploration steps do move the camera, so
     the critic learns what camera actions do, and the action L2 keeps the unused head near zero for the
-    switch. A string value is taken and stored as the enum; the first wave's checkpoints say 'zero'
-    (experiments.agent_config_of maps it when reading)."""
+    switch. A string value is taken and stored as the enum; checkpoints written before 81b3c5d say
+    'zero' (control.experiments.curriculum.agent_config_of maps it when reading)."""
 
     def __post_init__(self) -> None:
         if self.architecture not in ARCHITECTURES:
@@ -165,6 +165,11 @@ class DDPGConfig:
     state dicts, the first updates of a process pay the compilation (~1 min on 2 cores, less with
     inductor's cache), later ones run faster (benchmarks/rl_updates.py --compile). Acting (collection
     workers, evaluation) stays eager and never compiles. Needs a C++ compiler (g++) on the CPU."""
+    precision: str = "fp32"
+    """The dtype of the networks' forward and backward passes in the updates: 'fp32', 'bf16' (torch.autocast;
+    the losses, targets, optimiser and weights stay fp32) or 'auto' (bf16 where the device computes it
+    natively: a CPU with AVX-512 BF16 / AMX, a GPU that supports it; fp32 elsewhere). Acting stays fp32.
+    config.json records the choice and the dtype it resolved to (``precision_resolved``)."""
 
     def __post_init__(self) -> None:
         if self.target_noise < 0 or self.target_noise_clip < 0 or self.policy_delay < 1 or self.n_step < 1:
@@ -177,6 +182,8 @@ class DDPGConfig:
             raise AgentConfigError("batch_size must be >= 1")
         if not 0 <= self.random_eps <= 1 or self.noise_std < 0 or (self.camera_noise_std or 0) < 0:
             raise AgentConfigError("random_eps must be in [0, 1] and noise_std >= 0")
+        if self.precision not in ("auto", "fp32", "bf16"):
+            raise AgentConfigError(f"ddpg.precision must be 'auto', 'fp32' or 'bf16', got {self.precision!r}")
 
 
 @dataclass(frozen=True)

@@ -20,12 +20,22 @@ from control.agents.networks import (
 )
 from control.agents.replay import Batch, Normalizer
 from control.camera import CameraPolicy
-from perception.devices import resolve_device
+from perception.devices import autocast, resolve_device, resolve_precision
 
 
-#: What a checkpoint written before these identity fields existed was (this project's first wave).
+#: What a checkpoint written before these identity fields (34ae1dd, 2026-12-14; twin_critics and aux_head 91c7d03)
+#: was, e.g. the cpu-preset learner of ecde715, whose policies are results/cpu/rl/ (docs/changelog.md).
 LEGACY_IDENTITY = {"critic": "symmetric", "image_merge": "after_first", "camera_in_features": True,
                    "twin_critics": False, "aux_head": False}
+
+
+def _as_float(out):
+    """A network's outputs (a tensor, a tuple of them, None) as fp32 tensors."""
+    if isinstance(out, torch.Tensor):
+        return out.float()
+    if isinstance(out, tuple):
+        return tuple(_as_float(o) for o in out)
+    return out
 
 
 class NonFiniteLossError(RuntimeError):
@@ -100,17 +110,32 @@ class DDPGAgent:
         self.rng = np.random.default_rng(seed)
         self.updates = 0
         self._compiled: dict[str, torch.nn.Module] = {}
+        self.precision = resolve_precision(ddpg_cfg.precision, self.device)
+        """'fp32' or 'bf16': what the update's network passes compute in (DDPGConfig.precision resolved here)."""
 
     def _in_update(self, name: str) -> torch.nn.Module:
         """The network ``name`` ('actor', 'critic_target', ...) as the update calls it: compiled
         (DDPGConfig.compile_updates; the wrapper shares the module's parameters and buffers, so state
         dicts, soft updates and train/eval switches are the module's own) or the module itself."""
         net = getattr(self, name)
-        if not self.ddpg.compile_updates:
-            return net
-        if name not in self._compiled:
-            self._compiled[name] = torch.compile(net)
-        return self._compiled[name]
+        if self.ddpg.compile_updates:
+            if name not in self._compiled:
+                self._compiled[name] = torch.compile(net)
+            net = self._compiled[name]
+        return self._in_precision(net)
+
+    def _in_precision(self, fn):
+        """``fn`` run in the update's precision, its tensor outputs handed back as fp32 (so targets, losses
+        and the gradients' accumulation stay fp32); ``fn`` itself at fp32."""
+        if self.precision == "fp32":
+            return fn
+
+        def run(*args, **kwargs):
+            with autocast(self.device, self.precision):
+                out = fn(*args, **kwargs)
+            return _as_float(out)
+
+        return run
 
     def _critic_parameters(self) -> list:
         return list(self.critic.parameters()) + (list(self.critic2.parameters()) if self.critic2 is not None else [])
@@ -263,7 +288,7 @@ class DDPGAgent:
         y = self._td_target(next_vec, next_img, c_next_vec, c_next_img, self._tensor(batch.reward),
                             self._tensor(batch.terminal), self._discount(batch))
         self.critic.train()
-        embedding = self.critic.embed(c_img)
+        embedding = self._in_precision(self.critic.embed)(c_img)
         q = self._in_update("critic")(c_vec, c_img, action, embedding=embedding)
         critic_loss = (q - y).pow(2).mean()
         if self.critic2 is not None:
@@ -295,7 +320,7 @@ class DDPGAgent:
     def _actor_loss(self, vec, img, c_vec, c_img, action, critic_embedding, privileged) -> torch.Tensor:
         """-Q(s, pi(s)) + action L2 on the pre-tanh outputs (+ the auxiliary loss on the actor's encoder)."""
         self.actor.train()
-        actor_emb = self.actor.encoder(img) if (self.aux_head is not None and img is not None) else None
+        actor_emb = self._in_precision(self.actor.encoder)(img) if (self.aux_head is not None and img is not None) else None
         g, c = self._in_update("actor")(vec, img, embedding=actor_emb)
         camera_fill = None
         if self.camera_policy is CameraPolicy.RANDOM and self.layout is not None:

@@ -1,6 +1,7 @@
 """One camera vocabulary (control.camera.CameraPolicy) for the env's camera_mode, the architectures'
 ArchSpec.camera, AgentConfig.camera_override, the curriculum's stages and the camera-switch diagnostic;
-the first wave's names ('learned', 'zero') still read from its checkpoints and config.json files."""
+the names of before it ('learned', 'zero', LEGACY_NAMES) still read from checkpoints and config.json files
+written then."""
 
 import json
 from dataclasses import asdict
@@ -12,14 +13,17 @@ import pytest
 import torch
 
 import control.envs  # noqa: F401 (registers the ids)
-from control import experiments
 from control.agents import ARCHITECTURES, AgentConfig, AgentConfigError, ArchSpec
 from control.camera import CAMERA_POLICIES, LEGACY_NAMES, CameraPolicy, to_plain
 from control.envs import CAMERA_MODES, PushEnvConfig
+from control.experiments.curriculum import agent_config_of, load_policy
+from control.experiments.runs import read_stage_record
+from control.experiments.variants import VARIANTS
 from control.sim import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
-FIRST_WAVE = REPO / "results/cpu/rl/cam-active-abstr/seed0"
+#: A curriculum trained at ecde715 (2026-12-14), before control.camera (81b3c5d): its static stage's config.json says 'zero'
+PRE_VOCABULARY_RUN = REPO / "results/cpu/rl/cam-active-abstr/seed0"
 VALUES = r"'static', 'active', 'random'"
 
 
@@ -97,7 +101,7 @@ def test_agent_config_takes_the_override_as_enum_or_value_and_refuses_others():
 def test_the_curriculum_and_the_camera_switch_use_the_enum():
     from pipelines import camera_switch
 
-    overrides = {s.camera_override for _, stages in experiments.VARIANTS.values() for s in stages}
+    overrides = {s.camera_override for _, stages in VARIANTS.values() for s in stages}
     assert overrides == {None, CameraPolicy.STATIC, CameraPolicy.RANDOM}
     assert all(o is None or type(o) is CameraPolicy for o in overrides)
     for env_mode, override in camera_switch.MODES.values():
@@ -120,24 +124,24 @@ def test_no_module_spells_the_old_camera_names():
     assert not found, found
 
 
-# ------------------------------------------------------------------------------------ first-wave files
-def test_a_first_wave_config_record_with_the_old_names_reads_as_the_enum():
-    record = experiments.read_stage_record(FIRST_WAVE / "static-nodistr")
+# ------------------------------------------------------------------ files written before the vocabulary
+def test_a_config_record_with_the_names_before_the_enum_reads_as_the_enum():
+    record = read_stage_record(PRE_VOCABULARY_RUN / "static-nodistr")
     assert record["agent"]["camera_override"] == "zero" and record["stage"]["camera_override"] == "zero"
-    cfg = experiments.agent_config_of(record["agent"])
+    cfg = agent_config_of(record["agent"])
     assert cfg.camera_override is CameraPolicy.STATIC and cfg.image_merge == "after_first"
-    randpre = experiments.agent_config_of({**record["agent"], "camera_override": "random"})
+    randpre = agent_config_of({**record["agent"], "camera_override": "random"})
     assert randpre.camera_override is CameraPolicy.RANDOM
     with pytest.raises(AgentConfigError, match="camera_override"):
-        experiments.agent_config_of({**record["agent"], "camera_override": "wiggle"})
+        agent_config_of({**record["agent"], "camera_override": "wiggle"})
 
 
-def test_a_first_wave_checkpoint_saying_zero_loads_and_acts_as_before(tmp_path):
-    """The committed first-wave policy (the distractors stage: override None) rewritten as its
-    static-nodistr stage stored it (camera_override 'zero', the first wave's name): it loads, keeps its
+def test_a_checkpoint_saying_zero_loads_and_acts_as_before(tmp_path):
+    """The committed policy of results/cpu/rl/ (its distractors stage: override None) rewritten as its
+    static-nodistr stage stored it (camera_override 'zero', the name before CameraPolicy): it loads, keeps its
     camera still and moves its hand exactly as the committed policy; saved again, it says 'static' in
     plain strings that torch's weights-only loading reads."""
-    committed = FIRST_WAVE / "policy.pt"
+    committed = PRE_VOCABULARY_RUN / "policy.pt"
     ck = torch.load(committed, map_location="cpu", weights_only=True)
     assert ck["agent"]["agent_config"]["camera_override"] is None
     ck["agent"]["agent_config"]["camera_override"] = "zero"
@@ -146,8 +150,8 @@ def test_a_first_wave_checkpoint_saying_zero_loads_and_acts_as_before(tmp_path):
     torch.save(ck, legacy)
 
     env = gym.make("control.envs:OccludedPushDistractors-v0")
-    agent, record = experiments.load_policy(legacy, env)
-    original, _ = experiments.load_policy(committed, env)
+    agent, record = load_policy(legacy, env)
+    original, _ = load_policy(committed, env)
     obs, _ = env.reset(seed=3)
     args = (obs["observation"][None], obs["desired_goal"][None], obs["image"][None])
     assert agent.cfg.camera_override is CameraPolicy.STATIC and agent.camera_policy is CameraPolicy.STATIC
@@ -162,7 +166,7 @@ def test_a_first_wave_checkpoint_saying_zero_loads_and_acts_as_before(tmp_path):
     back = torch.load(resaved, map_location="cpu", weights_only=True)
     assert type(back["agent"]["agent_config"]["camera_override"]) is str
     assert back["agent"]["agent_config"]["camera_override"] == "static"
-    again, _ = experiments.load_policy(resaved, env)
+    again, _ = load_policy(resaved, env)
     np.testing.assert_array_equal(again.act(*args, explore=False), a)
     env.close()
 

@@ -23,8 +23,9 @@ def test_user_choice_of_backend_is_obeyed():
 
 
 def test_importing_the_packages_starts_no_probe_and_no_mujoco():
-    """`import control.sim` / `control.envs` / `control.agents` / `control.experiments` start no GL probe
-    subprocess (a process that imports mujoco): the backend is chosen when a world is first built."""
+    """`import control.sim` / `control.envs` / `control.agents` / the experiments package (its paper and
+    compare modules import all the others) start no GL probe subprocess (a process that imports mujoco): the
+    backend is chosen when a world is first built."""
     code = (
         "import os, subprocess, sys\n"
         "calls = []\n"
@@ -33,7 +34,7 @@ def test_importing_the_packages_starts_no_probe_and_no_mujoco():
         "    if 'mujoco' in ' '.join(map(str, args)):\n        calls.append(args)\n"
         "    return real(self, *a, **k)\n"
         "subprocess.Popen.__init__ = spy\n"
-        "import control.sim, control.envs, control.agents, control.experiments\n"
+        "import control.sim, control.envs, control.agents, control.experiments.paper, control.experiments.compare\n"
         "print(len(calls), 'mujoco' in sys.modules, os.environ.get('MUJOCO_GL'))\n"
     )
     out = _run(code)

@@ -1,5 +1,6 @@
-"""--device auto|cpu|cuda: what each name resolves to, and a clear refusal of a device that is not there; the host
-allocator setting that training processes make (`keep_freed_host_memory`)."""
+"""--device auto|cpu|cuda: what each name resolves to, and a clear refusal of a device that is not there; no
+"No CUDA runtime is found" message from torch on a machine without a GPU; the host allocator setting that
+training processes make (`keep_freed_host_memory`)."""
 
 import os
 import platform
@@ -10,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from perception.devices import MALLOC_ENV, DeviceError, resolve_device
+from perception.devices import MALLOC_ENV, NO_CUDA_RUNTIME, DeviceError, resolve_device
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -29,6 +30,42 @@ def test_cuda_without_a_gpu_is_refused_with_the_fix(monkeypatch):
         resolve_device("cuda")
     with pytest.raises(DeviceError, match="choose one of auto, cpu, cuda"):
         resolve_device("tpu")
+
+
+_IMPORT_CPP_EXTENSION = """
+import sys
+if sys.argv[1] == "resolved":
+    from perception.devices import resolve_device
+    resolve_device(sys.argv[2])
+import torch.utils.cpp_extension  # what torch.compile's inductor imports; the message is logged on this import
+"""
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="torch logs the message only where it sees no CUDA device")
+def test_a_process_that_resolved_its_device_without_a_gpu_prints_no_cuda_runtime_message(tmp_path):
+    def stderr(*args):
+        env = {**os.environ, "CUDA_HOME": str(tmp_path)}  # a CUDA toolkit "installed": torch's condition for the message
+        return subprocess.run([sys.executable, "-c", _IMPORT_CPP_EXTENSION, *args], capture_output=True, text=True,
+                              check=True, cwd=REPO, env=env).stderr
+
+    assert NO_CUDA_RUNTIME in stderr("plain")  # what every CPU run printed before (the check can see it)
+    for device in ("auto", "cpu"):
+        err = stderr("resolved", device)
+        assert NO_CUDA_RUNTIME not in err, err
+
+
+def test_the_no_cuda_runtime_filter_drops_only_that_message(tmp_path, caplog):
+    import logging
+
+    resolve_device("auto")
+    logger = logging.getLogger("torch.utils.cpp_extension")
+    with caplog.at_level(logging.WARNING, logger=logger.name):
+        logger.warning("No CUDA runtime is found, using CUDA_HOME='%s'", tmp_path)
+        logger.warning("Error building extension 'x'")
+    if torch.cuda.is_available():  # no filter where there is a GPU: nothing is hidden
+        assert len(caplog.records) == 2
+    else:
+        assert [r.getMessage() for r in caplog.records] == ["Error building extension 'x'"]
 
 
 _FAULTS = """

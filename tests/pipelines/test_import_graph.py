@@ -84,7 +84,7 @@ def test_the_check_sees_imports_inside_functions_and_from_package_imports(tmp_pa
     `from pipelines.paper import x` and `from . import eval_real_detector` are found; `from pipelines
     import common`, `from pipelines.common import x` and library imports are fine."""
     probe = tmp_path / "probe.py"
-    probe.write_text("import json\nfrom control.experiments import VARIANTS\nfrom pipelines.common import PRESETS\n"
+    probe.write_text("import json\nfrom control.experiments.variants import VARIANTS\nfrom pipelines.common import PRESETS\n"
                      "import pipelines.dataset\nfrom . import eval_real_detector\n"
                      "def f():\n    from pipelines import rl, common\n    from pipelines.paper import GRID\n")
     found = pipeline_violations({"pipelines.probe": probe})

@@ -1,9 +1,9 @@
 """The smoke check (`python -m pipelines.pipeline --check`): it passes on the products the stages
 write and fails, naming the product, on a corrupt one.
 
-The products are made once per session at toy sizes, by the stages' own code where that is fast
-(the RL curriculum of cam-static trained for one smoke epoch per stage, the real-detector
-evaluation, Table 1 and Fig. 2) and by hand where training would be slow (a tiny dataset, an
+The products are made once per pytest run (one fixture for the whole run) at toy sizes, by the stages' own
+code where that is fast (the RL curriculum of cam-static trained for one smoke epoch per stage, the
+real-detector evaluation, Table 1 and Fig. 2) and by hand where training would be slow (a tiny dataset, an
 untrained detector checkpoint in `make detector`'s format with its metrics and calibration)."""
 
 import json
@@ -12,9 +12,10 @@ import shutil
 import pytest
 import torch
 
-from control.evaluation import EVAL_PRESETS
-from control.experiments import VARIANTS, stage_dir
-from control.paper import run_paper
+from control.experiments.evaluation import EVAL_PRESETS
+from control.experiments.paper import run_paper
+from control.experiments.runs import stage_dir
+from control.experiments.variants import VARIANTS
 from pipelines import dataset as dataset_stage
 from perception.detector_stage import DETECTOR_PRESETS
 from pipelines import eval_real_detector, paper, pipeline, rl
@@ -170,3 +171,12 @@ def test_check_fails_naming_the_corrupt_product(artifacts, capsys, corruption):
     assert rc == 1, f"the check passed on: {corruption}"
     assert "product check failed" in err
     assert str(path) in err, err
+
+
+def test_product_check_names_what_is_missing(tmp_path, monkeypatch):
+    from data.generate import DatasetError
+    from pipelines import pipeline
+
+    monkeypatch.setattr(pipeline, "artifacts_dir", lambda preset: tmp_path / preset)
+    with pytest.raises(DatasetError, match="make dataset"):
+        pipeline.check_products("smoke", "cam-static", 0)

@@ -164,7 +164,7 @@ def test_an_unreadable_checkpoint_falls_back_to_the_previous_one_with_its_replay
     _fill_and_save(r, 2, rng)
     assert torch.load(tmp_path / "checkpoint.prev.pt", weights_only=True)["epoch"] == 1
     assert _resumed(tmp_path, 10).epoch == 2
-    # no good checkpoint left: today's one-line error about checkpoint.pt
+    # no good checkpoint left: the one-line error about checkpoint.pt
     for p in (ck, tmp_path / "checkpoint.prev.pt"):
         p.write_bytes(b"garbage")
     with pytest.raises(AgentConfigError, match="not a readable RL checkpoint") as e:

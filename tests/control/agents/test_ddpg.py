@@ -316,6 +316,29 @@ def test_compiled_updates_match_eager_ones_and_keep_the_state_dict():
                                compiled.act(b.obs, b.goal, b.image, explore=False), rtol=1e-5, atol=1e-6)
 
 
+_COMPILED_UPDATE = """
+import sys
+sys.path.insert(0, sys.argv[1])
+from test_ddpg import _batch
+from control.agents import AgentConfig, DDPGAgent, DDPGConfig, ObservationLayout
+agent = DDPGAgent(AgentConfig(architecture="state"), DDPGConfig(compile_updates=True), 7, 2, 4, ObservationLayout(),
+                  None, seed=0)
+agent.update(_batch(32, image=False))
+"""
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="torch logs the message only where it sees no CUDA device")
+def test_a_compiled_update_on_a_machine_without_a_gpu_prints_no_cuda_runtime_message(tmp_path):
+    """torch.compile imports torch.utils.cpp_extension, which logs "No CUDA runtime is found, using CUDA_HOME=..."
+    wherever a CUDA toolkit is installed and torch sees no GPU: every CPU training run printed it. The agent
+    resolves its device first (perception.devices), which keeps that one message out of stderr."""
+    env = {**os.environ, "CUDA_HOME": str(tmp_path)}  # a CUDA toolkit "installed": torch's condition for the message
+    proc = subprocess.run([sys.executable, "-c", _COMPILED_UPDATE, str(Path(__file__).parent)], capture_output=True,
+                          text=True, cwd=REPO, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "No CUDA runtime is found" not in proc.stderr, proc.stderr[-3000:]
+
+
 def test_compile_updates_without_a_cpp_compiler_is_refused_with_the_fix(monkeypatch):
     monkeypatch.setattr("shutil.which", lambda name: None)
     with pytest.raises(AgentConfigError, match="apt-get install g\\+\\+.*compile_updates=false"):

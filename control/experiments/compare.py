@@ -1,0 +1,258 @@
+"""Two sets of real-detector evaluations of the same policies side by side.
+
+An evaluation folder holds ``<run>/seed<k>/eval.json`` (`control.experiments.evaluation.evaluate_runs`), each
+with one record per episode, episode i on scene seed eval_seed + i. Two evaluations of one policy (another
+detector in the loop, another schedule of it) on the same scenes pair up episode by episode: the scene is the
+same, so the difference of the two outcomes is the detectors' alone and its mean has a much tighter interval than
+two independent success rates would. `paired_bootstrap` is that interval: the mean difference resampled over
+the pairs, with replacement (the seed-to-seed spread of the policies is not in it). Episodes pair by their scene
+seed; two evaluations that do not hold the same scenes are refused (`PairingError`), not matched by position.
+
+- `compare_eval_roots` / `paired_report`: every policy (run, seed) that the other folder evaluated and the base
+  folder did too, per policy, per run and over all (and over Table 1's variants where there are others).
+- `compare_runs` / `runs_report`: two runs (e.g. one variant trained with two simulated detectors) with the same
+  detector: per seed, the Welch interval over seeds (`control.experiments.claims.welch`) and, for the seeds both
+  have, the episode-paired difference.
+
+The claims with another detector's evaluations are `control.experiments.claims.judge_claims` with ``eval_root``.
+``pipelines/compare_evals.py`` wires these to the command line.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from control.experiments.claims import welch
+from control.experiments.evaluation import PAPER_TABLE1
+
+
+class PairingError(ValueError):
+    """Two evaluations that cannot be compared episode by episode: not the same scenes."""
+
+
+def paired_bootstrap(diffs, resamples: int = 10_000, level: float = 0.95, seed: int = 0) -> tuple[float, float]:
+    """The percentile interval at ``level`` of the mean of paired differences ``diffs`` (one per pair): the mean
+    of ``len(diffs)`` pairs drawn with replacement, ``resamples`` times, from ``np.random.default_rng(seed)``."""
+    d = np.asarray(diffs, float)
+    if d.ndim != 1 or len(d) == 0:
+        raise ValueError(f"paired_bootstrap needs a 1-d array of at least one difference, got shape {d.shape}")
+    if not 0 < level < 1:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    rng = np.random.default_rng(seed)
+    means = np.empty(resamples)
+    for start in range(0, resamples, 1000):  # resample i is the i-th draw of len(d) indices, in blocks of rows
+        rows = min(1000, resamples - start)
+        means[start:start + rows] = d[rng.integers(0, len(d), (rows, len(d)))].mean(axis=1)
+    tail = (100 - 100 * level) / 2
+    return float(np.percentile(means, tail)), float(np.percentile(means, 100 - tail))
+
+
+def episodes_by_scene(episodes: list[dict], what: str = "an evaluation") -> dict[int, dict]:
+    """Scene seed -> episode record; a scene evaluated twice is refused."""
+    out: dict[int, dict] = {}
+    for e in episodes:
+        scene = int(e["seed"])
+        if scene in out:
+            raise PairingError(f"{what} holds scene {scene} twice")
+        out[scene] = e
+    return out
+
+
+def paired_outcomes(base: list[dict], other: list[dict], what: str = "the two evaluations") -> tuple[np.ndarray, np.ndarray]:
+    """The success (0 / 1) of each scene in ``base`` and in ``other`` (episode records), paired by scene seed,
+    in scene order. Raises PairingError where the two do not hold the same scenes."""
+    a, b = episodes_by_scene(base, what), episodes_by_scene(other, what)
+    if set(a) != set(b):
+        only_a, only_b = sorted(set(a) - set(b)), sorted(set(b) - set(a))
+        raise PairingError(
+            f"{what} are not of the same scenes ({len(a)} and {len(b)} episodes; scenes only in the first: "
+            f"{_some(only_a)}, only in the second: {_some(only_b)}): compare evaluations made with the same "
+            f"episodes and eval_seed")
+    scenes = sorted(a)
+    return (np.array([a[s]["success"] for s in scenes], float), np.array([b[s]["success"] for s in scenes], float))
+
+
+def _some(scenes: list[int], n: int = 5) -> str:
+    if not scenes:
+        return "none"
+    return ", ".join(map(str, scenes[:n])) + (f" and {len(scenes) - n} more" if len(scenes) > n else "")
+
+
+def load_run(run_dir: Path) -> dict[int, dict]:
+    """Seed -> eval.json record of one run's folder (<eval_root>/<run>/seed<k>/eval.json), by seed."""
+    run_dir = Path(run_dir)
+    found = {int(p.parent.name[4:]): json.loads(p.read_text()) for p in run_dir.glob("seed*/eval.json")
+             if p.parent.name[4:].isdigit()}
+    return dict(sorted(found.items()))
+
+
+# ------------------------------------------------------------------------------------ two evaluation folders
+class PolicyPair(NamedTuple):
+    """One policy evaluated in both folders, its real-detector results paired by scene."""
+    run: str
+    seed: int
+    base: np.ndarray
+    """Success per scene, base folder."""
+    other: np.ndarray
+    """Success per scene, other folder (the same scenes, the same order)."""
+    base_summary: dict
+    other_summary: dict
+
+
+class PairedStudy(NamedTuple):
+    base_root: Path
+    other_root: Path
+    pairs: list[PolicyPair]
+    unpaired: list[tuple[str, int]]
+    """(run, seed) of the other folder that the base folder has not evaluated."""
+
+
+def compare_eval_roots(base_root: Path, other_root: Path) -> PairedStudy:
+    """Every (run, seed) that ``other_root`` evaluated (runs by name, seeds in order) paired with the same policy's
+    evaluation in ``base_root``, real detector, scene by scene; those ``base_root`` lacks are named in
+    ``unpaired``. Raises PairingError where a pair is not of the same scenes, or where no policy is in both."""
+    base_root, other_root = Path(base_root), Path(other_root)
+    if not other_root.is_dir():
+        raise FileNotFoundError(f"no evaluation folder {other_root}")
+    runs = sorted(d.name for d in other_root.iterdir() if d.is_dir() and any(d.glob("seed*/eval.json")))
+    pairs, unpaired = [], []
+    for run in runs:
+        for seed, record in load_run(other_root / run).items():
+            base_file = base_root / run / f"seed{seed}" / "eval.json"
+            if not base_file.exists():
+                unpaired.append((run, seed))
+                continue
+            b, s = json.loads(base_file.read_text())["results"]["real"], record["results"]["real"]
+            bs, ss = paired_outcomes(b["episodes"], s["episodes"], f"{run} seed {seed} of {base_root} and {other_root}")
+            pairs.append(PolicyPair(run, seed, bs, ss, b["summary"], s["summary"]))
+    if not pairs:
+        raise PairingError(f"no policy is evaluated in both {base_root} and {other_root} (runs of the second: {runs})")
+    return PairedStudy(base_root, other_root, pairs, unpaired)
+
+
+def _paired_line(what: str, base: np.ndarray, other: np.ndarray, base_label: str, other_label: str) -> str:
+    d = other - base
+    lo, hi = paired_bootstrap(d)
+    return (f"{what} {len(d)} episodes: {base_label} {base.mean():.3f} {other_label} {other.mean():.3f}; paired "
+            f"difference {d.mean():+.3f} [{lo:+.3f}, {hi:+.3f}] (95 % paired bootstrap over episodes); "
+            f"won/lost {int((d > 0).sum())}/{int((d < 0).sum())}")
+
+
+def paired_report(study: PairedStudy, base_label: str = "final", other_label: str = "snapshot") -> str:
+    """The study as text: a line per policy (success, detection rate, estimate error, episodes won and lost by
+    the other), a paired line per run where the other folder has more runs than cam-active-abstr alone, one
+    over Table 1's variants where there are others too, and one over all episodes; the differences are other
+    minus base."""
+    runs = sorted({p.run for p in study.pairs} | {r for r, _ in study.unpaired})
+    named = runs != ["cam-active-abstr"]
+    lines, table1 = [], []
+    for run in runs:
+        mine = []
+        policies = sorted([(p.seed, p) for p in study.pairs if p.run == run]
+                          + [(s, None) for r, s in study.unpaired if r == run], key=lambda x: x[0])
+        for seed, p in policies:
+            if p is None:
+                lines.append(f"{run} seed {seed}: not in {study.base_root}, left out of the pairs")
+                continue
+            b, s = p.base_summary, p.other_summary
+            lines.append(
+                f"{run + ' ' if named else ''}seed {seed}: success {base_label} {p.base.mean():.2f} {other_label} "
+                f"{p.other.mean():.2f}; detection rate {b['detection_rate']:.3f} vs {s['detection_rate']:.3f}; "
+                f"estimate error {100 * b['estimate_error_m']:.2f} vs {100 * s['estimate_error_m']:.2f} cm; "
+                f"episodes won/lost by the {other_label} {int(((p.other == 1) & (p.base == 0)).sum())}/"
+                f"{int(((p.other == 0) & (p.base == 1)).sum())}")
+            mine.append(p)
+        if named and mine:
+            lines.append(_paired_line(f"{run}, all", *_joined(mine), base_label, other_label))
+        table1 += mine if run in PAPER_TABLE1 else []
+    if named and 0 < len(table1) < len(study.pairs):  # the Table-1 variants alone (not the extra runs such as from-scratch)
+        lines.append(_paired_line("Table-1 variants, all", *_joined(table1), base_label, other_label))
+    lines.append(_paired_line("all", *_joined(study.pairs), base_label, other_label))
+    return "\n".join(lines) + "\n"
+
+
+def _joined(pairs: list[PolicyPair]) -> tuple[np.ndarray, np.ndarray]:
+    return np.concatenate([p.base for p in pairs]), np.concatenate([p.other for p in pairs])
+
+
+# ------------------------------------------------------------------------------------ two runs
+class RunsComparison(NamedTuple):
+    runs: dict[str, dict[int, dict]]
+    """Label -> seed -> eval.json record, in the order given."""
+    welch: dict | None
+    """`welch` of the second run's per-seed real-detector success against the first's (None: fewer than 2 seeds)."""
+    paired_seeds: list[int]
+    diffs: np.ndarray
+    """Second minus first, episode by episode on the same scenes, over the seeds both have."""
+
+
+def compare_runs(runs: dict[str, Path]) -> RunsComparison:
+    """Two runs' evaluations (label -> a run's folder, <eval_root>/<run>, each seed<k>/eval.json), the second against
+    the first: the Welch interval over seeds and the episode-paired differences for the seeds both have. Raises
+    ValueError unless there are exactly two runs, FileNotFoundError for a run without evaluations, PairingError
+    where a seed's two evaluations are not of the same scenes."""
+    if len(runs) != 2:
+        raise ValueError(f"compare two runs, got {len(runs)}: {list(runs)}")
+    evals = {}
+    for label, run_dir in runs.items():
+        evals[label] = load_run(run_dir)
+        if not evals[label]:
+            raise FileNotFoundError(f"{label}: no seed*/eval.json in {run_dir}")
+    (first, a), (second, b) = evals.items()
+    rates = {k: np.array([r["results"]["real"]["summary"]["success_rate"] for r in v.values()]) for k, v in evals.items()}
+    episodes = {k: sum(r["results"]["real"]["summary"]["episodes"] for r in v.values()) for k, v in evals.items()}
+    test = (welch(rates[second], rates[first], episodes[second], episodes[first])
+            if len(rates[first]) >= 2 and len(rates[second]) >= 2 else None)
+    same = sorted(set(a) & set(b))
+    diffs = []
+    for seed in same:
+        fa, fb = paired_outcomes(a[seed]["results"]["real"]["episodes"], b[seed]["results"]["real"]["episodes"],
+                                 f"seed {seed} of {first} and {second}")
+        diffs.append(fb - fa)
+    return RunsComparison(evals, test, same, np.concatenate(diffs) if diffs else np.zeros(0))
+
+
+def runs_report(cmp: RunsComparison) -> str:
+    """The comparison as text: a markdown table of every seed of both runs (success with the real, the paper's
+    simulated and the calibrated simulated detector, the real one's detection rate and estimate error, the
+    camera's displacement, the last stage's env steps), then each run's mean over seeds, the Welch interval over
+    seeds and the episode-paired difference with its bootstrap interval over scenes."""
+    def rate(summaries: dict, mode: str) -> str:
+        return f"{summaries[mode]['success_rate']:.2f}" if mode in summaries else "-"
+
+    lines = ["| trained with | seed | real detector | simulated p(v) | calibrated simulated | detection rate | "
+             "estimate error (cm) | camera displacement (cm) | env steps, last stage |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for label, by_seed in cmp.runs.items():
+        for seed, r in by_seed.items():
+            s = {k: v["summary"] for k, v in r["results"].items()}
+            disp = np.mean([e["camera_displacement_m"] for e in r["results"]["real"]["episodes"]])
+            trained = r["policy"].get("trained_with_sim_detector", {"choice": "paper"})["choice"]
+            lines.append(f"| {label} ({trained}) | {seed} | {rate(s, 'real')} | {rate(s, 'simulated')} | "
+                         f"{rate(s, 'calibrated')} | {s['real']['detection_rate']:.3f} | "
+                         f"{100 * s['real']['estimate_error_m']:.2f} | {100 * disp:.1f} | {r['policy']['env_steps']} |")
+    lines.append("")
+    for label, by_seed in cmp.runs.items():
+        x = np.array([r["results"]["real"]["summary"]["success_rate"] for r in by_seed.values()])
+        spread = f" ± {100 * x.std(ddof=1) / np.sqrt(len(x)):.1f}" if len(x) > 1 else ""
+        lines.append(f"{label}: seeds {sorted(by_seed)}, real-detector success {100 * x.mean():.1f}{spread} "
+                     f"(mean ± s.e. over seeds)")
+    first, second = cmp.runs
+    w = cmp.welch
+    if w is None:
+        lines.append(f"{second} - {first}, over seeds: not measured (a Welch interval needs >= 2 seeds per run)")
+    else:
+        lines.append(f"{second} - {first}, over seeds: {100 * w['diff']:+.1f} points, 95 % Welch interval "
+                     f"[{100 * w['ci'][0]:+.1f}, {100 * w['ci'][1]:+.1f}], one-sided p ({second} better) "
+                     f"{w['p_greater']:.3f}")
+    if cmp.paired_seeds:
+        d = cmp.diffs
+        lo, hi = paired_bootstrap(d)
+        lines.append(f"seeds {cmp.paired_seeds}, episode by episode on the same scenes ({len(d)} pairs): "
+                     f"{100 * d.mean():+.1f} points [{100 * lo:+.1f}, {100 * hi:+.1f}] (95 % bootstrap over scenes; "
+                     f"seed-to-seed spread not in it); won / lost {int((d > 0).sum())} / {int((d < 0).sum())}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,218 @@
+"""The small results of a grid's runs, out of the artifacts folder and back: a stage's policy without its
+optimiser state, a (variant, seed) cell's curves, policies and evaluation into an export folder (the repository's
+results/), a cell put back from an export so that the grid trains only what is missing, and the first stages a
+cell takes from another variant that trained the same run (`borrow_stages`)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable
+
+from control.experiments.grid import merge_cells
+from control.experiments.runs import RESTORED_POLICY, run_name, stage_dir, stage_finished, stage_policy
+from control.experiments.variants import GRID, VARIANTS, shared_stages
+from data.io import save_torch, write_bytes
+
+
+def export_policy(checkpoint: Path, dest: Path) -> Path:
+    """The policy of a `make rl` stage checkpoint as ``dest`` (policy.pt): weights and normalisers, no
+    optimiser state and no RNG streams; loads with `control.experiments.curriculum.load_policy`."""
+    from control.agents.train import load_checkpoint
+
+    ck = load_checkpoint(Path(checkpoint))
+    ck["agent"] = {k: val for k, val in ck["agent"].items() if not k.endswith("_opt")}
+    for key in ("rng", "agent_rng", "torch_rng", "replay_index"):
+        ck.pop(key, None)
+    save_torch(Path(dest), ck)
+    return Path(dest)
+
+
+def copy_file(src: Path, dst: Path, written: list[Path]) -> None:
+    """``src`` to ``dst`` (atomically) where it exists, noted in ``written``."""
+    if src.exists():
+        write_bytes(dst, src.read_bytes())
+        written.append(dst)
+
+
+def _copy_policy(src: Path, dst: Path, written: list[Path]) -> None:
+    """A stage's policy (`stage_policy`) to ``dst``: a restored policy as it is, a
+    checkpoint without its optimiser state (`export_policy`)."""
+    if src.name == RESTORED_POLICY:
+        copy_file(src, dst, written)
+    else:
+        written.append(export_policy(src, dst))
+
+
+def export_stage(stage: Path, dest: Path, policy: bool = True) -> list[Path]:
+    """One stage's small results into ``dest``: its progress.csv and config.json and, with ``policy``, its
+    checkpoint as policy.pt (`export_policy`). Returns the files written (what exists of them)."""
+    stage, dest = Path(stage), Path(dest)
+    written: list[Path] = []
+    for name in ("progress.csv", "config.json"):
+        copy_file(stage / name, dest / name, written)
+    if policy and (stage / "checkpoint.pt").exists():
+        written.append(export_policy(stage / "checkpoint.pt", dest / "policy.pt"))
+    return written
+
+
+def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", video: bool = True) -> list[Path]:
+    """One (variant, seed) run's small results into ``dest``: per stage progress.csv and config.json, the final
+    policy (`export_policy`; where the last stage has not finished, the policy of the last finished stage in
+    that stage's folder instead, so that `restore_cell` can go on from it), the policies of the finished stages
+    that another variant takes (`borrow_stages`) in their folders, its evaluation and, with ``video``, its first
+    episode video (what exists)."""
+    root, dest = Path(root), Path(dest)
+    name = run_name(variant, tag)
+    run = dest / "rl" / name / f"seed{seed}"
+    stages = VARIANTS[variant][1]
+    dirs = [stage_dir(root, variant, seed, st.name, tag) for st in stages]
+    written = []
+    for st, d in zip(stages, dirs):
+        written += export_stage(d, run / st.name, policy=False)
+    done = _finished_prefix(dirs)
+    if done:
+        src = stage_policy(dirs[done - 1])
+        keep = run / "policy.pt" if done == len(stages) else run / stages[done - 1].name / "policy.pt"
+        lent = {run / st.name / "policy.pt": d for st, d in zip(stages[:done], dirs)
+                if st.name in _lent_stages(variant) and stage_policy(d).exists()}
+        if src.exists():
+            _copy_policy(src, keep, written)
+            for dst, d in lent.items():
+                if dst != keep:
+                    _copy_policy(stage_policy(d), dst, written)
+            for old in [run / "policy.pt"] + [run / st.name / "policy.pt" for st in stages]:
+                if old != keep and old not in lent and old.exists():
+                    old.unlink()  # one policy per cell: the final one, or the one to go on from
+    ev = root / "eval" / name / f"seed{seed}"
+    for file in ("eval.json",) + (("episode000_real.gif",) if video else ()):
+        copy_file(ev / file, dest / "eval" / name / f"seed{seed}" / file, written)
+    return written
+
+
+def _lent_stages(variant: str) -> set[str]:
+    """The stages of ``variant`` after which another variant's curriculum goes its own way
+    (`shared_stages`): their policies are what `borrow_stages` lends, so an export keeps them."""
+    stages = VARIANTS[variant][1]
+    return {stages[n - 1].name for other in VARIANTS if (n := shared_stages(variant, other))}
+
+
+def _finished_prefix(dirs: list[Path]) -> int:
+    """How many stages, from the first on, have finished (`stage_finished`)."""
+    done = 0
+    while done < len(dirs) and stage_finished(dirs[done]):
+        done += 1
+    return done
+
+
+def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path, tag: str = "") -> list[Path]:
+    """Copy what is worth keeping in the repository to ``dest``: every run's `export_cell` (one episode
+    video per variant), Table 1, Fig. 2, the claims, the eye figure and the grid's cell times."""
+    root, dest = Path(root), Path(dest)
+    written = []
+    for v in variants:
+        for s in seeds:
+            written += export_cell(root, v, s, dest, tag, video=s == seeds[0])
+    for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv", "claims.md", "claims.json",
+                 "eye_behaviour.png", "eye_behaviour.csv", "grid.json", "grid_time.md"):
+        copy_file(root / "paper" / name, dest / name, written)
+    return written
+
+
+def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "") -> list[str]:
+    """Put what an earlier checkout trained of a cell and exported (`export_cell` into ``export``) back under
+    ``root``, so that the grid trains only what is missing: each finished stage's progress.csv and config.json
+    into its folder, and the policy to go on from (the final one, or the last finished stage's) as that stage's
+    RESTORED_POLICY (`control.experiments.runs.restored_policy`), as are the policies another variant takes
+    (`borrow_stages`); `train_curriculum` then skips those stages and the
+    next one starts from that policy. Nothing is put back where ``root`` has a run of the cell, or where the
+    export has no finished stage with its policy. Returns the stages put back."""
+    src = Path(export) / "rl" / run_name(variant, tag) / f"seed{seed}"
+    stages = VARIANTS[variant][1]
+    dirs = [stage_dir(root, variant, seed, st.name, tag) for st in stages]
+    if _has_run(dirs):
+        return []
+    done = _finished_prefix([src / st.name for st in stages])
+    if not done:
+        return []
+    policy = src / "policy.pt" if done == len(stages) else src / stages[done - 1].name / "policy.pt"
+    if not policy.exists():
+        return []
+    written: list[Path] = []
+    _put_prefix([src / st.name for st in stages[:done]], dirs, policy, written)
+    for st, d in zip(stages[:done - 1], dirs):
+        if st.name in _lent_stages(variant):  # the policy another variant goes on from (borrow_stages)
+            copy_file(src / st.name / "policy.pt", d / RESTORED_POLICY, written)
+    return [st.name for st in stages[:done]]
+
+
+def exported_cells(export: Path, tag: str = "") -> list[tuple[str, int]]:
+    """The (variant, seed) cells that ``export`` holds (rl/<variant>[+tag]/seed<k>/), in GRID's order."""
+    cells = []
+    for v in sorted(VARIANTS, key=lambda v: (GRID.index(v) if v in GRID else len(GRID), v)):
+        run = Path(export) / "rl" / run_name(v, tag)
+        if run.is_dir():
+            cells += [(v, int(d.name[4:])) for d in sorted(run.glob("seed*"), key=lambda d: int(d.name[4:]))
+                      if d.is_dir() and d.name[4:].isdigit()]
+    return cells
+
+
+def restore_export(export: Path, root: Path, tag: str = "", log: Callable[[str], None] = print) -> list[tuple[str, int]]:
+    """Put back under ``root`` everything that ``export`` (of `export_cell` and `record_cell`) holds, so that a
+    grid run in pieces, across checkouts, goes on where the last piece stopped and draws its products from all
+    of it: every cell's finished stages and policy (`restore_cell`; nothing over a run of ``root``'s own), its
+    real-detector eval.json where ``root`` has none (`evaluate_runs` then does not evaluate that policy again
+    and Table 1 counts it), and grid.json's cells that ``root``'s record lacks. Returns the export's cells."""
+    export, root = Path(export), Path(root)
+    cells = exported_cells(export, tag)
+    for v, s in cells:
+        if put_back := restore_cell(export, root, v, s, tag):
+            log(f"{v} seed {s}: stages {put_back} put back from {export}; not trained again")
+        rel = Path("eval") / run_name(v, tag) / f"seed{s}" / "eval.json"
+        if not (root / rel).exists():
+            copy_file(export / rel, root / rel, [])
+    if (export / "grid.json").exists():
+        merge_cells(root / "paper" / "grid.json", json.loads((export / "grid.json").read_text()).get("cells", []),
+                     replace=False)
+    return cells
+
+
+def _has_run(dirs: list[Path]) -> bool:
+    """Whether any of a cell's stage folders holds something (a run of the cell's own)."""
+    return any(d.exists() and any(d.iterdir()) for d in dirs)
+
+
+def _put_prefix(src_dirs: list[Path], dirs: list[Path], policy: Path, written: list[Path]) -> None:
+    """The finished stages ``src_dirs`` as a restored prefix of ``dirs``: each one's progress.csv and config.json,
+    and ``policy`` (`_copy_policy`) as the last one's RESTORED_POLICY, which `train_curriculum` goes on from."""
+    for src, d in zip(src_dirs, dirs):
+        for file in ("progress.csv", "config.json"):
+            copy_file(src / file, d / file, written)
+    _copy_policy(policy, dirs[len(src_dirs) - 1] / RESTORED_POLICY, written)
+
+
+def borrow_stages(root: Path, variant: str, seed: int, tag: str = "") -> tuple[str, list[str]] | None:
+    """Where another variant has already trained, at this seed, the stages ``variant``'s curriculum begins with
+    (`shared_stages`: the same architecture and stages, hence the same run), put them
+    under ``variant``'s folders as a restored prefix, as `restore_cell` does: each stage's progress.csv and
+    config.json (which names the variant that trained it), and the last one's policy as its RESTORED_POLICY;
+    `train_curriculum` then trains only the stages after it. The variant with the most finished shared stages
+    lends them. Nothing is done where ``variant`` has a run of its own under ``root``. Returns (the variant that
+    lent, the stages taken), or None."""
+    stages = VARIANTS[variant][1]
+    dirs = [stage_dir(root, variant, seed, st.name, tag) for st in stages]
+    if _has_run(dirs):
+        return None
+    lenders = []
+    for other in VARIANTS:
+        if n := shared_stages(variant, other):
+            other_dirs = [stage_dir(root, other, seed, st.name, tag) for st in stages[:n]]
+            done = _finished_prefix(other_dirs)
+            if done and stage_policy(other_dirs[done - 1]).exists():
+                lenders.append((done, other, other_dirs))
+    if not lenders:
+        return None
+    done, other, other_dirs = max(lenders, key=lambda lender: lender[0])
+    _put_prefix(other_dirs[:done], dirs, stage_policy(other_dirs[done - 1]), [])
+    return other, [st.name for st in stages[:done]]
+

@@ -1,0 +1,174 @@
+"""The figures drawn from a preset's runs: Fig. 2 (the training curves of the grid's variants, mean and standard
+error over seeds) and where the learned eye goes (the camera's move and the success against the occlusion at an
+episode's start, from the real-detector evaluations)."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import numpy as np
+
+from control.experiments.evaluation import tabled_evaluations
+from control.experiments.runs import stage_dir
+from control.experiments.variants import GRID, VARIANTS
+from data.io import write_bytes, write_text
+
+
+#: Fig. 2 panels: (label, variant, stages whose curves are drawn). The x axis is the variant's env steps
+#: counted from the start of its curriculum, so pretraining costs show.
+FIG2 = {
+    "no distractors": (
+        ("static", "cam-static", ("static-nodistr",)),
+        ("static, absolute", "cam-static-absolute", ("static-nodistr",)),
+        ("static, image only", "cam-static-image", ("static-nodistr",)),
+        ("active + abstr, no pretraining", "cam-active-abstr-nopretrain", ("active-nodistr",)),
+        ("active + abstr, pretrained static", "cam-active-abstr", ("static-nodistr", "active-nodistr")),
+        ("active + abstr, pretrained moving camera (ours)", "cam-active-abstr-randpre", ("random-nodistr", "active-nodistr")),
+    ),
+    "distractors": (
+        ("active + abstr", "cam-active-abstr", ("distractors",)),
+        ("active + abstr + visibility", "cam-active-abstr-vis", ("distractors",)),
+        ("active full", "cam-active-full", ("distractors",)),
+        ("random camera", "cam-random", ("distractors",)),
+        ("static", "cam-static", ("distractors",)),
+        ("active + abstr, from scratch", "cam-active-abstr-scratch", ("distractors",)),
+        ("active + abstr, pretrained moving camera (ours)", "cam-active-abstr-randpre", ("distractors",)),
+    ),
+}
+
+
+def read_curve(root: Path, variant: str, seed: int, stages: tuple[str, ...],
+               tag: str = "") -> tuple[np.ndarray, np.ndarray] | None:
+    """(cumulative env steps, eval success) of the given stages of one run; earlier curriculum stages
+    shift the x axis. None where a stage has no progress yet."""
+    offset, xs, ys = 0, [], []
+    for stage in VARIANTS[variant][1]:
+        path = stage_dir(root, variant, seed, stage.name, tag) / "progress.csv"
+        if not path.exists():
+            if stage.name in stages:
+                return None
+            break
+        rows = list(csv.DictReader(path.open()))
+        if stage.name in stages:
+            xs += [offset + int(r["env_steps"]) for r in rows]
+            ys += [float(r["eval_success_rate"]) for r in rows]
+        if rows:
+            offset += int(rows[-1]["env_steps"])
+    return (np.array(xs), np.array(ys)) if xs else None
+
+
+def mean_se(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 50):
+    """Seeds' curves interpolated on a common grid (over the range all of them cover): mean, SE."""
+    lo, hi = max(c[0][0] for c in curves), min(c[0][-1] for c in curves)
+    x = np.linspace(lo, hi, points) if hi > lo else np.array([hi])
+    y = np.stack([np.interp(x, cx, cy) for cx, cy in curves])
+    se = y.std(axis=0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 else np.zeros(len(x))
+    return x, y.mean(axis=0), se
+
+
+def figure2(preset: str, root: Path, seeds: list[int], out_dir: Path, tag: str = "") -> list[dict]:
+    """Draw the two panels from whatever runs of ``root`` exist (``preset`` names them in the title; ``tag``:
+    the runs made with that tag) into <out_dir>/fig2.png and fig2_curves.csv; returns the aggregated curves."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    rows = []
+    for ax, (panel, entries) in zip(axes, FIG2.items()):
+        for label, variant, stages in entries:
+            curves = [c for s in seeds if (c := read_curve(root, variant, s, stages, tag)) is not None]
+            if not curves:
+                continue
+            x, m, se = mean_se(curves)
+            color = plt.cm.tab10(GRID.index(variant) % 10)  # one colour per variant in both panels
+            ax.plot(x, m, color=color, label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
+            ax.fill_between(x, m - se, m + se, color=color, alpha=0.2)
+            rows += [{"panel": panel, "curve": label, "variant": variant, "seeds": len(curves), "env_steps": int(a),
+                      "success_mean": round(float(b), 4), "success_se": round(float(c), 4)} for a, b, c in zip(x, m, se)]
+        ax.set_title(f"{panel} (simulated detector, per-epoch evaluation)")
+        ax.set_xlabel("env steps (from the start of the curriculum)")
+        ax.set_ylabel("success rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=8, loc="upper left")
+    fig.suptitle(f"Fig. 2 ({preset} preset{f', runs tagged {tag}' if tag else ''}): mean and standard error over seeds {seeds}")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes(out_dir / "fig2.png", buf.getvalue())
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=["panel", "curve", "variant", "seeds", "env_steps", "success_mean", "success_se"])
+    w.writeheader()
+    w.writerows(rows)
+    write_text(out_dir / "fig2_curves.csv", text.getvalue())
+    return rows
+
+
+#: occlusion at the start of an episode (1 - the cube's visible fraction), the eye figure's bins
+EYE_BINS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+
+
+def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]:
+    """Where the learned eye goes, at a glance: for every evaluated run under ``eval_root`` (<root>/eval), the
+    camera's net move (cm) and the success against the occlusion at the episode's start, binned (EYE_BINS),
+    over all its seeds' ``mode``-detector episodes; <out_dir>/eye_behaviour.png and .csv. Runs evaluated
+    before the eye record existed are left out. Returns the csv's rows."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    eval_root = Path(eval_root)
+    rows = []
+    per_run: dict[str, list[dict]] = {}
+    for path, record in tabled_evaluations(eval_root).items():  # the evaluations Table 1 counts
+        per_run.setdefault(path.parent.parent.name, []).extend(record["results"].get(mode, {}).get("episodes", []))
+    for run, episodes in per_run.items():
+        episodes = [e for e in episodes if "camera_displacement_m" in e]
+        if not episodes:
+            continue
+        occ = 1 - np.array([e["start_visible_fraction"] for e in episodes])
+        moved = 100 * np.array([e["camera_displacement_m"] for e in episodes])
+        success = np.array([e["success"] for e in episodes], float)
+        which = np.clip(np.digitize(occ, EYE_BINS[1:-1], right=True), 0, len(EYE_BINS) - 2)
+        for b in range(len(EYE_BINS) - 1):
+            m = which == b
+            if m.any():
+                rows.append({"run": run, "occlusion_lo": EYE_BINS[b], "occlusion_hi": EYE_BINS[b + 1],
+                             "episodes": int(m.sum()), "camera_moved_cm": round(float(moved[m].mean()), 2),
+                             "success": round(float(success[m].mean()), 3)})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for run in dict.fromkeys(r["run"] for r in rows):
+        rs = [r for r in rows if r["run"] == run]
+        x = [(r["occlusion_lo"] + r["occlusion_hi"]) / 2 for r in rs]
+        n = sum(r["episodes"] for r in rs)
+        axes[0].plot(x, [r["camera_moved_cm"] for r in rs], "o-", label=f"{run} ({n} episodes)")
+        axes[1].plot(x, [r["success"] for r in rs], "o-", label=run)
+    for ax, ylabel in zip(axes, ("camera's net move in the episode (cm)", "success rate")):
+        ax.set_xlabel("occlusion of the cube at the start (1 - visible fraction)")
+        ax.set_ylabel(ylabel)
+        ax.set_xlim(0, 1)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylim(bottom=0)
+    axes[1].set_ylim(-0.02, 1.02)
+    if rows:
+        axes[0].legend(fontsize=8)
+    fig.suptitle(f"Where the eye goes: distractor scenes, {mode} detector, episodes binned by the start's occlusion")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes(Path(out_dir) / "eye_behaviour.png", buf.getvalue())
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=["run", "occlusion_lo", "occlusion_hi", "episodes", "camera_moved_cm", "success"])
+    w.writeheader()
+    w.writerows(rows)
+    write_text(Path(out_dir) / "eye_behaviour.csv", text.getvalue())
+    return rows
+

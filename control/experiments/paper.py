@@ -1,0 +1,109 @@
+"""The paper's experiments as one run: the grid of (variant, seed) cells trained through their curricula, the
+real-detector evaluation, Table 1, Fig. 2, the claims and the grid's hours, with the export of the small results
+as the cells finish. ``root`` is a preset's artifacts folder (artifacts/<preset>): runs under <root>/rl
+(`control.experiments.runs.stage_dir`), evaluations under <root>/eval, Table 1 and Fig. 2 under <root>/paper.
+``pipelines/paper.py`` (`make paper`) and ``pipelines/pipeline.py`` (`make pipeline`) wire it.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+from typing import Callable
+
+from control.experiments.claims import claims_markdown, judge_claims
+from control.experiments.curriculum import train_curriculum
+from control.experiments.evaluation import EVAL_PRESETS, EvalConfig, evaluate_runs, report
+from control.experiments.export import borrow_stages, copy_file, export_cell, restore_export
+from control.experiments.figures import eye_figure, figure2
+from control.experiments.grid import Cell, grid_time_markdown, record_cell, run_cells
+from control.experiments.runs import ExperimentError
+from control.experiments.variants import EVALUATED, VARIANTS
+from data.io import write_bytes, write_json, write_text
+
+
+def train_cell(variant: str, seed: int, *, preset: str, root: Path, tag: str = "", device: str = "auto",
+               sim_detector: str | None = None, export: Path | None = None,
+               log: Callable[[str], None] = print) -> list[dict]:
+    """One cell of the grid: `train_curriculum` of (variant, seed); its stage summaries.
+    With ``export``, the cell's small results go there after each stage (`export_cell`), so that a cell
+    stopped mid-curriculum keeps its finished stages for `control.experiments.export.restore_cell`."""
+    log(f"\n##### rl: {variant}, seed {seed} ({preset})")
+    if lent := borrow_stages(root, variant, seed, tag):
+        log(f"stages {lent[1]} are {lent[0]}'s of seed {seed} (the same run: "
+            f"control.experiments.variants.shared_stages); taken from it, not trained again")
+    on_stage = None if export is None else (lambda _: export_cell(root, variant, seed, export, tag, video=False))
+    return train_curriculum(variant, preset, seed, root, tag=tag, log=log, device=device, sim_detector=sim_detector,
+                            on_stage=on_stage)
+
+
+def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *, train: bool = True,
+              evaluate: bool = True, eval_cfg: EvalConfig | None = None, tag: str = "",
+              log: Callable[[str], None] = print, progress: Callable | None = None, device: str = "auto",
+              sim_detector: str | None = None, engine: str = "local", ray_cpus: int | None = None,
+              cpus_per_cell: float = 2, retries: int = 2, export: Path | None = None) -> Path:
+    """Train every (variant, seed) at ``preset`` through its curriculum under ``root`` (finished stages are
+    skipped, interrupted ones resume), evaluate those of Table 1 with the real detector (``eval_cfg``,
+    default the preset's EVAL_PRESETS entry; evaluated policies are not evaluated again), copy Table 1
+    to <root>/paper and draw Fig. 2 there. Returns <root>/paper. Raises what `train_curriculum` and
+    `evaluate_runs` raise (ExperimentError for an unknown variant). ``tag``: the runs of `make rl ARGS=--tag`
+    (trained, evaluated and drawn from rl/<variant>+<tag>/). ``device``: where updates, the real detector and
+    the policies compute ('auto': CUDA when torch sees a GPU). ``sim_detector``: the simulated detector in
+    training (None: the preset's; `control.experiments.runs.sim_detector_params`). ``engine``: 'local' trains
+    the cells one after the other here, 'ray' as Ray tasks of ``cpus_per_cell`` CPUs each
+    (`control.experiments.grid`; a local Ray of ``ray_cpus`` CPUs, or RAY_ADDRESS's cluster), each retried
+    ``retries`` times; each cell's time goes to <root>/paper/grid.json as it finishes (`record_cell`) and, with
+    ``export``, its small results there and after each of its stages (`train_cell`: a grid that is stopped
+    keeps in ``export`` what finished), and all that ``export`` already holds (every cell's finished stages and
+    policy, its evaluation, grid.json) is put back under ``root`` first (`restore_export`): not trained or
+    evaluated again, and Fig. 2, the claims, Table 1 and grid.json cover the export's cells and seeds as well
+    as the command's, so a grid goes on across checkouts that keep only ``export``, one piece at a time.
+    Raises control.experiments.grid.GridError naming the cells that failed (after the others finished;
+    nothing is evaluated then)."""
+    root = Path(root)
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        raise ExperimentError(f"unknown variant(s) {unknown}; choose from {sorted(VARIANTS)}")
+    out = root / "paper"
+    # what an earlier checkout trained, evaluated and exported is put back: not trained or evaluated again, and
+    # Fig. 2, the claims, Table 1 and grid.json are drawn from the whole export, not only from this command's cells
+    exported = restore_export(export, root, tag, log) if export is not None else []
+    drawn_seeds = sorted(set(seeds) | {s for _, s in exported})
+    if train:
+        cells = [Cell(v, s) for v in variants for s in seeds]
+        # a Ray task logs through its own print (Ray forwards it); the local engine through ``log``
+        cell_fn = functools.partial(train_cell, preset=preset, root=root, tag=tag, device=device,
+                                    sim_detector=sim_detector, export=export,
+                                    **({"log": log} if engine == "local" else {}))
+        log(f"\n##### rl: {len(cells)} cells ({preset}, engine {engine})")
+
+        def landed(cell: Cell, entry: dict) -> None:
+            record_cell(out / "grid.json", cell, entry, engine, cpus_per_cell)
+            if export is not None:  # again in the driver: a cell that a cluster's node trained lands here too
+                export_cell(root, cell.variant, cell.seed, export, tag, video=False)
+                copy_file(out / "grid.json", Path(export) / "grid.json", [])
+
+        run_cells(cells, cell_fn, engine=engine, num_cpus=ray_cpus, cpus_per_cell=cpus_per_cell,
+                  gpus_per_cell=1 if device == "cuda" else 0, retries=retries, log=log, on_done=landed)
+    if evaluate:
+        in_table = [v for v in variants if v in EVALUATED]
+        log(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")
+        ev = root / "eval"
+        evaluate_runs(preset, root, in_table, seeds, eval_cfg or EVAL_PRESETS[preset], out_root=ev, tag=tag, log=log,
+                      progress=progress, device=device)
+        log(report(ev))
+        for name in ("table1.md", "table1.json"):
+            write_bytes(out / name, (ev / name).read_bytes())
+        eye_figure(ev, out)
+    figure2(preset, root, drawn_seeds, out, tag)
+    claims = judge_claims(root, drawn_seeds, tag)
+    write_json(out / "claims.json", claims)
+    write_text(out / "claims.md", claims_markdown(claims))
+    if (out / "grid.json").exists():
+        write_text(out / "grid_time.md", grid_time_markdown(json.loads((out / "grid.json").read_text()), cpus_per_cell))
+    log(f"\nTable 1: {out / 'table1.md'}\nFig. 2: {out / 'fig2.png'} (curves: {out / 'fig2_curves.csv'})\n"
+        f"claims of the paper, judged: {out / 'claims.md'}\n"
+        + (f"where the eye goes: {out / 'eye_behaviour.png'}\n" if evaluate else "") +
+        f"videos: {root / 'eval'}/<variant>/seed<k>/episode000_real.gif")
+    return out

@@ -1,0 +1,79 @@
+"""What a variant of the paper's experiments is: an architecture and its curriculum of stages
+(docs/spec.md "Variants to run"), which variants share their first stages, and the variant lists of the grid,
+Table 1 and the real-detector evaluation."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from control.camera import CameraPolicy
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    env_id: str
+    env_kwargs: dict = field(default_factory=dict)
+    camera_override: CameraPolicy | None = None
+    """The stage's AgentConfig.camera_override (None: the architecture's camera policy)."""
+    finetune: bool = False
+    """A stage that starts from the previous stage's weights; it trains RLPreset.finetune_epochs."""
+
+
+def _chain(active: bool, distractor_kwargs: dict | None = None) -> tuple[Stage, ...]:
+    """Paper curriculum: without distractors first (active cameras: static-camera pretraining
+    first), then with distractors from those weights."""
+    d = distractor_kwargs or {}
+    stages = [Stage("static-nodistr", "control.envs:OccludedPush-v0",
+                    camera_override=CameraPolicy.STATIC if active else None)]
+    if active:
+        stages.append(Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True))
+    stages.append(Stage("distractors", "control.envs:OccludedPushDistractors-v0", d, finetune=True))
+    return tuple(stages)
+
+
+#: variant -> (architecture, curriculum). docs/spec.md "Variants to run".
+VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
+    "cam-static": ("cam-static", _chain(False)),
+    # Fig. 2a only: the paper trains these two without distractors (nothing reads a distractor stage of them)
+    "cam-static-absolute": ("cam-static-absolute", _chain(False)[:1]),
+    "cam-static-image": ("cam-static-image", _chain(False)[:1]),
+    "cam-active-abstr": ("cam-active-abstr", _chain(True)),
+    "cam-active-full": ("cam-active-full", _chain(True)),
+    "cam-random": ("cam-random", _chain(False)),
+    "cam-active-abstr-vis": ("cam-active-abstr", _chain(True, {"visibility_reward": 0.25})),
+    # ours: pretraining with a randomly moving camera instead of a still one (see README, camera switch)
+    "cam-active-abstr-randpre": ("cam-active-abstr", (
+        Stage("random-nodistr", "control.envs:OccludedPush-v0", camera_override=CameraPolicy.RANDOM),
+        Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True),
+        Stage("distractors", "control.envs:OccludedPushDistractors-v0", finetune=True))),
+    # Fig. 2a: the active camera without distractors from scratch (no static-camera pretraining), beside
+    # cam-active-abstr's pretrained curve; like the two above, nothing reads a distractor stage of it
+    "cam-active-abstr-nopretrain": ("cam-active-abstr", (Stage("active-nodistr", "control.envs:OccludedPush-v0"),)),
+    "cam-active-abstr-scratch": ("cam-active-abstr", (Stage("distractors", "control.envs:OccludedPushDistractors-v0"),)),
+    # the learner's proof: true cube xy observed, no image (beyond the paper)
+    "state": ("state", (Stage("state", "control.envs:OccludedPushState-v0"),)),
+}
+
+
+def shared_stages(variant: str, other: str) -> int:
+    """How many stages, from the first on, ``variant``'s curriculum has in common with ``other``'s: the same
+    architecture and the same stages (name, env and its settings, camera, finetune) up to and including each,
+    so that at one preset, seed and simulated detector they are the same training run (e.g. cam-active-abstr-vis
+    and cam-active-abstr up to the distractor stage, where only the first has the visibility reward)."""
+    (arch, stages), (other_arch, other_stages) = VARIANTS[variant], VARIANTS[other]
+    if variant == other or arch != other_arch:
+        return 0
+    n = 0
+    while n < min(len(stages), len(other_stages)) and stages[n] == other_stages[n]:
+        n += 1
+    return n
+
+
+#: docs/spec.md "Variants to run" (+ the no-pretraining active run of Fig. 2a, + ours: moving-camera pretraining).
+GRID = ("cam-static", "cam-static-absolute", "cam-static-image", "cam-active-abstr", "cam-active-full", "cam-random",
+        "cam-active-abstr-vis", "cam-active-abstr-scratch", "cam-active-abstr-nopretrain", "cam-active-abstr-randpre")
+TABLE1 = ("cam-active-abstr", "cam-active-abstr-vis", "cam-active-full", "cam-random", "cam-static")
+#: The variants evaluated with the real detector in distractor scenes: Table 1's, and the from-scratch run of the
+#: curriculum claim and ours (rows below the paper's). The others of GRID are read at their first stage (Fig. 2a).
+EVALUATED = TABLE1 + ("cam-active-abstr-scratch", "cam-active-abstr-randpre")

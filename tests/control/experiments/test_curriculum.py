@@ -1,0 +1,97 @@
+"""Building a stage's trainer, loading a policy, train_curriculum's refusals and determinism."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from control.agents import AgentConfigError
+from control.camera import CameraPolicy
+from control.experiments import evaluation as ev
+from control.experiments import paper
+from control.experiments.curriculum import build_stage, load_policy, train_curriculum
+from control.experiments.presets import PRESET_CONFIGS
+from control.experiments.runs import ExperimentError
+from control.experiments.variants import VARIANTS
+from tests.control.experiments.run_folders import calibration, checkpoint
+
+
+def test_every_variant_builds_its_first_stage(tmp_path):
+    for variant, (arch, stages) in VARIANTS.items():
+        trainer, record = build_stage(variant, stages[0], PRESET_CONFIGS["smoke"], 0, tmp_path / variant, {})
+        assert record["agent"]["architecture"] == arch
+        if variant == "cam-active-abstr":
+            assert [s.name for s in stages] == ["static-nodistr", "active-nodistr", "distractors"]
+            assert trainer.agent.camera_policy is CameraPolicy.STATIC  # static-camera pretraining of the active agent
+            assert record["stage"]["camera_override"] == "static" and type(record["stage"]["camera_override"]) is str
+        if variant == "cam-active-abstr-vis":
+            assert stages[-1].env_kwargs["visibility_reward"] == 0.25
+
+
+def test_the_training_envs_detect_with_the_chosen_simulated_detector(tmp_path):
+    params = calibration(tmp_path)
+    stage0 = VARIANTS["cam-static"][1][0]
+    trainer, _ = build_stage("cam-static", stage0, PRESET_CONFIGS["smoke"], 0, tmp_path / "run", {}, detector=params)
+    env = trainer.make_env()
+    try:
+        assert env.unwrapped.detector.params == params
+    finally:
+        env.close()
+
+
+def test_a_policy_for_another_observation_size_is_refused(tmp_path):
+    ck = checkpoint(tmp_path)
+    env = gym.make(ev.EVAL_ENV_ID, image_size_px=32)
+    with pytest.raises(AgentConfigError, match="does not fit this env"):
+        load_policy(ck, env)
+
+
+def test_unknown_variants_and_stages_are_experiment_errors_before_anything_is_written(tmp_path):
+    with pytest.raises(ExperimentError, match="unknown variant 'cam-magic'"):
+        train_curriculum("cam-magic", "smoke", 0, tmp_path)
+    with pytest.raises(ExperimentError, match="has stages"):
+        train_curriculum("cam-static", "smoke", 0, tmp_path, stage="nope")
+    with pytest.raises(AgentConfigError, match="unknown section"):
+        train_curriculum("cam-static", "smoke", 0, tmp_path, settings=["robot.hidden=2"])
+    with pytest.raises(ExperimentError, match="unknown variant"):
+        paper.run_paper("smoke", tmp_path, ["cam-magic"], [0])
+    with pytest.raises(ValueError, match="unknown variant"):
+        ev.evaluate_runs("smoke", tmp_path, ["cam-magic"], [0], ev.EVAL_PRESETS["smoke"])
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_same_seed_gives_the_same_first_epoch_of_make_rl_and_another_seed_other_scenes(tmp_path):
+    """`make rl` at the smoke preset (the real env with images, sync vectorisation), first stage, one
+    epoch: the same seed twice gives identical progress rows (timings aside), weights and replay; another
+    seed trains on other scenes."""
+    import csv
+
+    import torch
+
+    from control.agents.train import TIMING_COLUMNS, load_checkpoint
+    from control.experiments.runs import stage_dir
+
+    def run(root, seed):
+        train_curriculum("cam-static", "smoke", seed, root, stage="static-nodistr", progress=None, log=lambda s: None)
+        d = stage_dir(root, "cam-static", seed, "static-nodistr")
+        rows = list(csv.DictReader((d / "progress.csv").open()))
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows], load_checkpoint(d / "checkpoint.pt")
+
+    rows_a, ck_a = run(tmp_path / "a", 0)
+    rows_b, ck_b = run(tmp_path / "b", 0)
+    rows_c, ck_c = run(tmp_path / "c", 1)
+    assert rows_a == rows_b and len(rows_a) == 1
+    for k, v in ck_a["agent"].items():
+        if isinstance(v, dict):
+            for name, t in v.items():
+                if isinstance(t, torch.Tensor):
+                    assert torch.equal(t, ck_b["agent"][k][name]), f"{k}.{name} differs between two runs of seed 0"
+    assert any(not torch.equal(t, ck_c["agent"]["actor"][n]) for n, t in ck_a["agent"]["actor"].items())
+
+    def first_observations(root, seed):
+        d = stage_dir(root, "cam-static", seed, "static-nodistr") / "replay"
+        chunk = torch.load(sorted(d.glob("chunk_*.pt"))[0], weights_only=True)
+        return chunk["arrays"]["obs"][:, 0].numpy()  # each training episode's first observation
+
+    a, b, c = (first_observations(tmp_path / r, s) for r, s in (("a", 0), ("b", 0), ("c", 1)))
+    np.testing.assert_array_equal(a, b)
+    assert not np.isclose(a[:, None], c[None]).all(axis=2).any(), "seeds 0 and 1 share a training scene"

@@ -1,0 +1,47 @@
+"""The learner's presets and the --set overrides of their numbers."""
+
+import pytest
+
+from control.agents import AgentConfigError
+from control.experiments.presets import PRESET_CONFIGS, apply_settings, stage_loop_config
+from control.experiments.variants import VARIANTS
+
+
+def test_paper_preset_is_the_original_schedule():
+    p = PRESET_CONFIGS["paper"]
+    assert (p.loop.cycles_per_epoch, p.loop.episodes_per_cycle * 20, p.loop.updates_per_cycle) == (20, 800, 40)
+    assert (p.her.strategy, p.her.k, p.ddpg.batch_size, p.ddpg.random_eps, p.ddpg.noise_std) == ("final", 1, 128, 0.2, 0.01)
+
+
+def test_settings_override_the_preset_and_bad_ones_are_refused_with_the_choices():
+    p = apply_settings(PRESET_CONFIGS["cpu"], ["agent.critic=privileged", "ddpg.batch_size=256",
+                                               "loop.eval_episodes=100", "agent.cnn_channels=[8, 16, 32]",
+                                               "finetune_epochs=3"])
+    assert (p.agent.critic, p.ddpg.batch_size, p.loop.eval_episodes, p.agent.cnn_channels, p.finetune_epochs) == \
+        ("privileged", 256, 100, (8, 16, 32), 3)
+    for bad, words in (("agent.critic=magic", "critic must be"), ("agent.wings=2", "no field 'wings'"),
+                       ("robot.hidden=2", "unknown section 'robot'"), ("agent.hidden", "SECTION.FIELD=VALUE")):
+        with pytest.raises(AgentConfigError, match=words):
+            apply_settings(PRESET_CONFIGS["cpu"], [bad])
+
+
+def test_stage_loop_sets_one_stages_loop_fields_and_bad_entries_are_refused():
+    cpu = PRESET_CONFIGS["cpu"]
+    static, active, distr = VARIANTS["cam-active-abstr"][1]
+    loops = [stage_loop_config(cpu, st) for st in (static, active, distr)]
+    # the cpu preset: the first stage updates twice as often, the distractor stage trains 10 epochs
+    assert [(lc.epochs, lc.updates_per_cycle) for lc in loops] == [(12, 80), (5, 40), (10, 40)]
+    assert stage_loop_config(cpu, static, overrides={"updates_per_cycle": 8}).updates_per_cycle == 8
+    p = apply_settings(cpu, ["stage_epochs.distractors=7", "stage_loop.active-nodistr.updates_per_cycle=60"])
+    assert stage_loop_config(p, distr).epochs == 7
+    assert stage_loop_config(p, distr).updates_per_cycle == 40
+    assert stage_loop_config(p, active).updates_per_cycle == 60
+    assert p.stage_loop["static-nodistr"] == {"updates_per_cycle": 80}  # untouched entries stay
+    assert stage_loop_config(p, static).epochs == cpu.loop.epochs
+    for bad, words in (("stage_loop.nowhere.epochs=3", "no curriculum has a stage 'nowhere'"),
+                       ("stage_loop.distractors.speed=3", "no field 'speed'"),
+                       ("stage_epochs.distractors=0", "integer >= 1"),
+                       ("stage_loop.distractors=3", "stage_loop.STAGE.FIELD=VALUE"),
+                       ('stage_loop=[1]', "JSON object of stage")):
+        with pytest.raises(AgentConfigError, match=words):
+            apply_settings(cpu, [bad])
