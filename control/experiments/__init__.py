@@ -10,6 +10,8 @@
     curriculum  one stage's trainer (build_stage), make_agent and the observation layouts, load_policy,
                 train_curriculum
     evaluation  policies with the real / simulated / calibrated detector in the loop, GIFs, eval.json, Table 1
+    eye         whether an eye learned: first detection, steps detected, visible fraction, estimate error and
+                camera travel of an evaluation's episodes, on all and on hidden-start scenes
     claims      the paper's claims judged from the runs (Welch interval over seeds, verdicts)
     compare     two sets of evaluations of the same policies, episode by episode on the same scenes (the
                 paired bootstrap), and two runs' evaluations side by side

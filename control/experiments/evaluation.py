@@ -28,6 +28,7 @@ import numpy as np
 
 from control.envs import OBSERVATION_FIELDS
 from control.experiments.curriculum import load_policy
+from control.experiments.eye import eye_by_scenes, eye_markdown, eye_rows
 from control.experiments.runs import last_stage_checkpoint, recorded_sim_detector, run_name, split_run_name
 from control.experiments.variants import VARIANTS
 from data.io import replace_atomically, repo_relative, run_info, write_json, write_text
@@ -229,10 +230,13 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
         if bar:
             bar.close()
         env.close()
-        results[mode] = {"summary": {**summarize(episodes), "wall_s": round(time.time() - t0, 1)}, "episodes": episodes}
-        s = results[mode]["summary"]
+        results[mode] = {"summary": {**summarize(episodes), "wall_s": round(time.time() - t0, 1)},
+                         "eye": eye_by_scenes(episodes), "episodes": episodes}
+        s, hidden = results[mode]["summary"], results[mode]["eye"]["hidden start"]
         log(f"  {mode:10s} success {s['success_rate']:.2f} +- {s['success_se']:.2f}  detection rate "
-            f"{s['detection_rate']:.2f}  estimate error {100 * s['estimate_error_m']:.1f} cm  ({s['wall_s']:.0f} s)")
+            f"{s['detection_rate']:.2f}  estimate error {100 * s['estimate_error_m']:.1f} cm  ({s['wall_s']:.0f} s)"
+            + (f"; hidden start ({hidden['episodes']}): ever detected {hidden['ever_detected']:.2f}, first detection "
+               f"at step {_step(hidden['first_detection_median'])} (median)" if hidden["episodes"] else ""))
     trained_with = recorded_sim_detector(record)
     return {"policy": {"checkpoint": repo_relative(checkpoint), "variant": record["variant"], "seed": record["seed"],
                        "epoch": record["epoch"], "env_steps": record["env_steps"], "wall_s": record["wall_s"],
@@ -334,7 +338,21 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
     agg = aggregate(evals)
     write_json(out_root / "table1.json", {"settings": settings, "rows": agg}, indent=1)
     write_text(out_root / "table1.md", table_markdown(agg, cfg.episodes))
+    write_eye_table(evals, out_root, settings)
     return agg
+
+
+def write_eye_table(evals: list[dict], out_dir: Path, settings: dict | None = None) -> dict:
+    """eye.json and eye.md beside Table 1: `control.experiments.eye.eye_rows` of ``evals`` (the evaluations the
+    table counts), real detector."""
+    rows = eye_rows(evals, "real")
+    write_json(Path(out_dir) / "eye.json", {"settings": settings, "mode": "real", "rows": rows}, indent=1)
+    write_text(Path(out_dir) / "eye.md", eye_markdown(rows, "real"))
+    return rows
+
+
+def _step(median: float | None) -> str:
+    return "never" if median is None else f"{median:.0f}"
 
 
 def _reevaluation_commands(preset: str, records: list[dict]) -> list[str]:
@@ -368,7 +386,9 @@ def tabled_evaluations(out_root: Path) -> dict[Path, dict]:
 
 
 def report(out_root: Path) -> str:
-    """What `make eval-real-detector` prints at the end: where the table and the videos are, the table."""
+    """What `make eval-real-detector` prints at the end: where the tables and the videos are, Table 1 and the eye."""
     out_root = Path(out_root)
+    eye = out_root / "eye.md"
     return (f"table: {out_root / 'table1.md'}\n" + (out_root / "table1.md").read_text()
+            + (f"\nthe eye: {eye}\n" + eye.read_text() if eye.exists() else "")
             + f"\nvideos: {out_root}/<variant>/seed<k>/episode000_real.gif")

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from control.experiments.evaluation import tabled_evaluations
+from control.experiments.evaluation import tabled_evaluations, write_eye_table
+from control.experiments.eye import HIDDEN_START_VISIBLE, eye_rows
 from control.experiments.runs import stage_dir
 from control.experiments.variants import GRID, VARIANTS
 from data.io import write_bytes, write_text
@@ -127,7 +128,8 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
     eval_root = Path(eval_root)
     rows = []
     per_run: dict[str, list[dict]] = {}
-    for path, record in tabled_evaluations(eval_root).items():  # the evaluations Table 1 counts
+    records = tabled_evaluations(eval_root)  # the evaluations Table 1 counts
+    for path, record in records.items():
         per_run.setdefault(path.parent.parent.name, []).extend(record["results"].get(mode, {}).get("episodes", []))
     for run, episodes in per_run.items():
         episodes = [e for e in episodes if "camera_displacement_m" in e]
@@ -143,13 +145,18 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
                 rows.append({"run": run, "occlusion_lo": EYE_BINS[b], "occlusion_hi": EYE_BINS[b + 1],
                              "episodes": int(m.sum()), "camera_moved_cm": round(float(moved[m].mean()), 2),
                              "success": round(float(success[m].mean()), 3)})
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    named = [{**r, "policy": {**r.get("policy", {}), "run": p.parent.parent.name}} for p, r in records.items()]
+    eye = write_eye_table(named, out_dir) if mode == "real" else eye_rows(named, mode)
+    fig, grid = plt.subplots(2, 3, figsize=(15, 8))
+    axes = grid[0]
+    _eye_bars(grid[1], eye)
     for run in dict.fromkeys(r["run"] for r in rows):
         rs = [r for r in rows if r["run"] == run]
         x = [(r["occlusion_lo"] + r["occlusion_hi"]) / 2 for r in rs]
         n = sum(r["episodes"] for r in rs)
         axes[0].plot(x, [r["camera_moved_cm"] for r in rs], "o-", label=f"{run} ({n} episodes)")
         axes[1].plot(x, [r["success"] for r in rs], "o-", label=run)
+    _detected_by_occlusion(axes[2], per_run)
     for ax, ylabel in zip(axes, ("camera's net move in the episode (cm)", "success rate")):
         ax.set_xlabel("occlusion of the cube at the start (1 - visible fraction)")
         ax.set_ylabel(ylabel)
@@ -159,7 +166,8 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
     axes[1].set_ylim(-0.02, 1.02)
     if rows:
         axes[0].legend(fontsize=8)
-    fig.suptitle(f"Where the eye goes: distractor scenes, {mode} detector, episodes binned by the start's occlusion")
+    fig.suptitle(f"Where the eye goes and what it finds: distractor scenes, {mode} detector (top: episodes binned by "
+                 f"the start's occlusion; bottom: all scenes and hidden-start scenes, v < {HIDDEN_START_VISIBLE})")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
@@ -171,4 +179,47 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
     w.writerows(rows)
     write_text(Path(out_dir) / "eye_behaviour.csv", text.getvalue())
     return rows
+
+
+def _detected_by_occlusion(ax, per_run: dict[str, list[dict]]) -> None:
+    """The fraction of steps with the cube detected against the start's occlusion, per run."""
+    for run, episodes in per_run.items():
+        episodes = [e for e in episodes if "start_visible_fraction" in e and "detection_rate" in e]
+        if not episodes:
+            continue
+        occ = 1 - np.array([e["start_visible_fraction"] for e in episodes])
+        det = np.array([e["detection_rate"] for e in episodes])
+        which = np.clip(np.digitize(occ, EYE_BINS[1:-1], right=True), 0, len(EYE_BINS) - 2)
+        x = [(EYE_BINS[b] + EYE_BINS[b + 1]) / 2 for b in range(len(EYE_BINS) - 1) if (which == b).any()]
+        y = [det[which == b].mean() for b in range(len(EYE_BINS) - 1) if (which == b).any()]
+        ax.plot(x, y, "o-", label=run)
+    ax.set_xlabel("occlusion of the cube at the start (1 - visible fraction)")
+    ax.set_ylabel("fraction of steps with the cube detected")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+
+
+def _eye_bars(axes, eye: dict[str, dict]) -> None:
+    """Bars per run, all scenes beside hidden-start scenes: ever detected, the median step of the first detection
+    (an episode that never detects past the last step), the estimate's error."""
+    runs = list(eye)
+    x = np.arange(len(runs))
+    panels = (("ever_detected", "episodes that ever detect the cube"),
+              ("first_detection_median", "median step of the first detection"),
+              ("estimate_error_cm", "estimate error over the episode (cm)"))
+    for ax, (key, title) in zip(axes, panels):
+        for k, (scenes, hatch) in enumerate((("all", None), ("hidden start", "//"))):
+            vals = [eye[r][scenes][key] for r in runs]
+            never = [v is None and eye[r][scenes]["episodes"] > 0 for v, r in zip(vals, runs)]
+            heights = [21.0 if n else (v or 0.0) for v, n in zip(vals, never)]
+            bars = ax.bar(x + (k - 0.5) * 0.4, heights, 0.4, label=scenes, hatch=hatch, alpha=0.8)
+            for b, n in zip(bars, never):
+                if n:
+                    ax.annotate("never", (b.get_x() + b.get_width() / 2, b.get_height()), ha="center", fontsize=7)
+        ax.set_xticks(x, runs, rotation=30, ha="right", fontsize=7)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    if runs:
+        axes[0].legend(fontsize=8)
 

@@ -102,3 +102,46 @@ def test_kept_memory_serves_the_next_steps_activations_without_page_faults():
     assert default > 0.9 * pages  # glibc's defaults fault them in again every step (why this exists)
     applied, _ = run("keep", MALLOC_TRIM_THRESHOLD_="131072")
     assert applied == "False"  # a user's own malloc settings are kept
+
+
+def test_no_code_moves_tensors_to_cuda_but_through_the_configured_device():
+    """The GPU path is the configured device, resolved in perception.devices: no `.cuda()` call and no
+    `torch.device("cuda")` / `device="cuda"` literal anywhere else in the library or the entry points, so a run
+    given --device cpu never touches a GPU and one given --device cuda puts everything where the device says."""
+    import ast
+
+    repo = Path(__file__).resolve().parents[2]
+    found = []
+    for path in sorted(p for pkg in ("control", "perception", "data", "pipelines") for p in (repo / pkg).rglob("*.py")):
+        if path == repo / "perception" / "devices.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call):
+                f = node.func
+                if isinstance(f, ast.Attribute) and f.attr == "cuda":
+                    found.append(f"{path.relative_to(repo)}:{node.lineno} .cuda()")
+                if isinstance(f, ast.Attribute) and f.attr == "device" and any(
+                        isinstance(a, ast.Constant) and str(a.value).startswith("cuda") for a in node.args):
+                    found.append(f"{path.relative_to(repo)}:{node.lineno} torch.device('cuda')")
+                for kw in node.keywords:
+                    if kw.arg == "device" and isinstance(kw.value, ast.Constant) and str(kw.value.value).startswith("cuda"):
+                        found.append(f"{path.relative_to(repo)}:{node.lineno} device='cuda'")
+    assert found == []
+
+
+def test_an_agent_builds_every_tensor_on_its_configured_device(monkeypatch):
+    """With the device resolved to another one than the CPU (here the meta device, which every machine has, in
+    place of a GPU), every parameter and buffer of a DDPG agent and every batch tensor it makes lands there:
+    nothing is built on a hard-coded device."""
+    import numpy as np
+
+    import control.agents.ddpg as ddpg
+    from control.agents import AgentConfig, DDPGAgent, DDPGConfig, ObservationLayout
+
+    monkeypatch.setattr(ddpg, "resolve_device", lambda name: torch.device("meta"))
+    agent = DDPGAgent(AgentConfig(architecture="cam-active-abstr"), DDPGConfig(), 7, 2, 4, ObservationLayout(),
+                      (64, 64, 3), seed=0, device="cuda")
+    nets = [agent.actor, agent.critic, agent.actor_target, agent.critic_target]
+    devices_seen = {t.device.type for n in nets for t in (*n.parameters(), *n.buffers())}
+    assert devices_seen == {"meta"}
+    assert agent._tensor(np.zeros(3)).device.type == "meta"

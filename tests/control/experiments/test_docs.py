@@ -17,14 +17,15 @@ def test_committed_pages_are_what_the_committed_results_make():
 
 
 def _mini_repo(tmp_path: Path) -> Path:
-    """A repository with the headline folder's table1.json and claims.json, one benchmark output and a
+    """A repository with the headline folder's table1.json, claims.json and eye.json, one benchmark output and a
     README with the markers."""
     head = tmp_path / docs.HEADLINE
     head.mkdir(parents=True)
-    for name in ("table1.json", "claims.json"):
+    for name in ("table1.json", "claims.json", "eye.json"):
         shutil.copy(REPO / docs.HEADLINE / name, head / name)
     (tmp_path / "results" / "x_benchmark.txt").write_text("# python benchmarks/x.py   (commit abc)\nrow 1.0\n")
     (tmp_path / "README.md").write_text("intro\n<!-- generated:table1 -->\nSTALE-TABLE\n<!-- /generated:table1 -->\n"
+                                        "<!-- generated:eye -->\n<!-- /generated:eye -->\n"
                                         "middle\n<!-- generated:claims -->\n<!-- /generated:claims -->\nend\n")
     (tmp_path / "docs").mkdir()
     return tmp_path
