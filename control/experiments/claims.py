@@ -1,14 +1,18 @@
-"""The paper's claims, each judged from our runs with a two-sample test over seeds (each seed one policy).
+"""The paper's claims, each judged from our runs with a test that counts seeds (each seed one policy) and, where
+every policy played the same scenes, scenes paired across the two runs.
 
 A claim compares two runs on one measure: the real-detector success in distractor scenes (Table 1,
 `control.experiments.evaluation`'s eval.json per policy); the success at the end of the first, no-distractor stage
 (Fig. 2a, the last row of that stage's progress.csv); or how fast that stage learns, the mean of its
 per-epoch evaluations (the area under Fig. 2a's curve: the paper's "object-centric ... leads to faster
 learning", Sec. 3, which the end of the stage, where both runs have learned, does not see). A first stage
-that has not run all its epochs is left out. The difference of the two means gets a 95 % Welch
-confidence interval over seeds; its standard error is never taken below the binomial one of the pooled
-episodes, so two seeds that happen to agree do not make a certain difference. With ``margin`` the smallest
-difference that counts (default 5 points):
+that has not run all its epochs is left out. The difference of the two means gets a 95 % interval: for the
+real-detector success the two-level test of `control.experiments.stats` (seeds, and scenes paired by scene
+seed; its standard error is never below what the episodes' noise alone gives), for the first-stage measures,
+which have no scenes to pair, Welch's interval over seeds (its standard error never below the binomial one of
+the pooled episodes). Beside each verdict: how many seeds per run would decide the claim if the observed
+difference held (`control.experiments.stats.seeds_needed`). With ``margin`` the smallest difference that counts
+(default 5 points):
 
 - "A beats B" (``kind='greater'``): supported when the interval lies above 0, not supported when it lies
   below +margin (B is as good or better), inconclusive otherwise (too few seeds or episodes to tell);
@@ -30,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from control.experiments.evaluation import tabled_evaluations
+from control.experiments.stats import MAX_SEEDS, scene_matrix, seeds_needed, two_level_test
 from control.experiments.runs import run_name, stage_dir
 from control.experiments.variants import VARIANTS
 
@@ -95,6 +100,14 @@ def verdict(kind: str, ci: list[float], margin: float) -> str:
     raise ValueError(f"kind must be 'greater' or 'no-gain', got {kind!r}")
 
 
+def real_detector_matrix(root: Path, run: str, eval_root: Path | None = None) -> np.ndarray:
+    """``run``'s real-detector successes as a (seeds, scenes) matrix, columns ordered by scene seed
+    (`control.experiments.stats.scene_matrix`), from the evaluations its Table 1 counts."""
+    records = [r for p, r in tabled_evaluations(Path(root) / "eval" if eval_root is None else Path(eval_root)).items()
+               if p.parent.parent.name == run]
+    return scene_matrix(records, "real")[0] if records else np.zeros((0, 0))
+
+
 def real_detector_rates(root: Path, run: str, eval_root: Path | None = None) -> tuple[np.ndarray, int]:
     """Per-seed real-detector success of ``run`` (<eval_root>/<run>/seed*/eval.json, ``eval_root`` by default
     <root>/eval; those its Table 1 counts: `tabled_evaluations`) and the episodes in all."""
@@ -151,23 +164,47 @@ def judge_claims(root: Path, seeds: list[int], tag: str = "", margin: float = 0.
             rows.append({**row, "verdict": "not measured",
                          "missing": [v for v, (r, _) in rates.items() if len(r) < 2]})
             continue
-        test = welch(ra, rb, na, nb)
+        if c.measure == "real":  # the same scenes for every policy: the two-level test, paired by scene
+            ma, mb = (real_detector_matrix(root, run_name(v, tag), eval_root) for v in (c.a, c.b))
+            if ma.shape[1] != mb.shape[1]:
+                raise ValueError(f"{c.a} and {c.b} were evaluated on different scenes ({ma.shape[1]} and "
+                                 f"{mb.shape[1]}); evaluate both with the same --episodes")
+            test = {"test": "two-level", **two_level_test(ma, mb)}
+        else:  # a curve's rates per seed, no scenes to pair: Welch over seeds
+            test = {"test": "welch", **welch(ra, rb, na, nb), "var_seed_a": float(ra.var(ddof=1)),
+                    "var_seed_b": float(rb.var(ddof=1)), "se_scenes": 0.0}
         rows.append({**row, **test, "mean_a": float(ra.mean()), "mean_b": float(rb.mean()), "margin": margin,
-                     "verdict": verdict(c.kind, test["ci"], margin)})
+                     "verdict": verdict(c.kind, test["ci"], margin),
+                     "seeds_needed": seeds_needed(test, _deciding_threshold(c.kind, test["diff"], margin))})
     return rows
 
 
+def _deciding_threshold(kind: str, diff: float, margin: float) -> float:
+    """The bound the interval must clear for a verdict on the side the observed difference lies: 'A beats B' is
+    supported above 0 and not supported below +margin; 'does not help' the other way round."""
+    if kind == "greater":
+        return 0.0 if diff > margin / 2 else margin
+    return margin if diff < margin / 2 else 0.0
+
+
+def _seeds_cell(r: dict) -> str:
+    if "seeds_needed" not in r:
+        return "-"
+    return f"{r['seeds_needed']}" if r["seeds_needed"] is not None else f"> {MAX_SEEDS}"
+
+
 def claims_markdown(rows: list[dict]) -> str:
-    lines = ["| claim of the paper | measure | ours: A / B (seeds) | A - B [95 % CI] | p (A > B) | verdict |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| claim of the paper | measure | ours: A / B (seeds) | A - B [95 % CI] | p (A > B) | verdict | "
+             "seeds per run to decide |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         ab = f"`{r['a']}` / `{r['b']}`"
         if r["verdict"] == "not measured":
             short = ", ".join(f"{v}: {len(r['per_seed'][v])}" for v in r["missing"])
-            lines.append(f"| {r['text']} | {r['measure']} | {ab}: fewer than 2 seeds ({short}) | - | - | not measured |")
+            lines.append(f"| {r['text']} | {r['measure']} | {ab}: fewer than 2 seeds ({short}) | - | - | not measured | - |")
             continue
         n = f"{len(r['per_seed'][r['a']])} / {len(r['per_seed'][r['b']])}"
         lines.append(f"| {r['text']} | {r['measure']} | {ab}: {100 * r['mean_a']:.1f} / {100 * r['mean_b']:.1f} ({n}) | "
                      f"{100 * r['diff']:+.1f} [{100 * r['ci'][0]:+.1f}, {100 * r['ci'][1]:+.1f}] | "
-                     f"{r['p_greater']:.3f} | **{r['verdict']}** |")
+                     f"{r['p_greater']:.3f} | **{r['verdict']}** | {_seeds_cell(r)} |")
     return "\n".join(lines) + "\n"

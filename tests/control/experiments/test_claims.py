@@ -1,4 +1,5 @@
-"""The claims table: the two-sample test over seeds, the verdict rules, and judging from a runs folder."""
+"""The claims table: the tests (the two-level one for the real-detector success, Welch's for the first-stage
+measures), the verdict rules, the seeds that would decide, and judging from a runs folder."""
 
 import json
 
@@ -38,9 +39,12 @@ def test_verdict_rules(kind, ci, expected):
 
 
 def _eval(root, run, seed, rate, episodes=100):
+    """An eval.json whose policy succeeds on the first round(rate * episodes) of the same scenes 20,000 + i."""
     path = root / "eval" / run / f"seed{seed}" / "eval.json"
     path.parent.mkdir(parents=True)
-    path.write_text(json.dumps({"results": {"real": {"summary": {"success_rate": rate, "episodes": episodes}}}}))
+    eps = [{"seed": 20_000 + i, "success": i < round(rate * episodes)} for i in range(episodes)]
+    path.write_text(json.dumps({"results": {"real": {"summary": {"success_rate": rate, "episodes": episodes},
+                                                     "episodes": eps}}}))
 
 
 def _first_stage(root, variant, seed, rates, episodes=100, epochs=None):
@@ -70,8 +74,11 @@ def test_claims_are_judged_from_the_runs_and_missing_runs_are_named(tmp_path):
     assert frame["verdict"] == "not supported"
     absolute = rows["object-centric hand input learns faster than absolute"]  # absolute as fast or faster
     assert absolute["per_seed"]["cam-static"] == pytest.approx([0.55] * 3) and absolute["verdict"] == "not supported"
+    assert rows[claims.CLAIMS[0].text]["test"] == "two-level" and frame["test"] == "welch"
+    assert all(r.get("seeds_needed", 2) is None or r.get("seeds_needed", 2) >= 2 for r in rows.values())
     table = claims.claims_markdown(list(rows.values()))
     assert "**supported**" in table and "fewer than 2 seeds (cam-random: 1)" in table
+    assert "seeds per run to decide" in table.splitlines()[0]
 
 
 def test_learning_speed_is_the_mean_of_the_first_stages_epochs_not_its_end(tmp_path):
