@@ -32,6 +32,7 @@ from control.agents.ddpg import DDPGAgent
 from control.agents import replay_store
 from control.agents.collect import Collector, EpisodeResult, EpisodeTask, exploration_seed
 from control.agents.replay import Episode, EpisodeReplay, her_goal_index
+from control.scenes import PER_EPOCH_EVAL, TRAINING, check_scenes
 from data.io import link_or_copy, save_torch, write_text
 from perception.devices import keep_freed_host_memory
 
@@ -42,7 +43,9 @@ def training_episode_seed(seed: int, episode: int) -> int:
     """The scene seed of training episode ``episode`` (0, 1, ...) of a run with ``seed``: a function of
     the two alone, so evaluation never shifts the training scenes, different seeds see different
     scenes, and a resumed run collects exactly the scenes the uninterrupted one would."""
-    return int(np.random.SeedSequence([int(seed), int(episode)]).generate_state(1, np.uint32)[0])
+    h = int(np.random.SeedSequence([int(seed), int(episode)]).generate_state(1, np.uint32)[0])
+    # kept clear of the evaluation scenes (control.scenes): a hash below TRAINING's start moves up by it
+    return h if h >= TRAINING.start else h + TRAINING.start
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,10 @@ class LoopConfig:
                 raise AgentConfigError(f"LoopConfig.{name} must be >= 1")
         if self.vectorization not in ("async", "sync"):
             raise AgentConfigError("vectorization must be 'async' or 'sync'")
+        try:
+            check_scenes(self.eval_seed, self.eval_episodes, PER_EPOCH_EVAL, "loop.eval_seed / loop.eval_episodes")
+        except ValueError as e:
+            raise AgentConfigError(str(e)) from None
 
 
 @dataclass
@@ -185,7 +192,10 @@ class Trainer:
             return False
         ck, self._good = self._load_latest_checkpoint()
         path = self.checkpoint_path if self._good == "current" else self.prev_checkpoint_path
-        self.agent.load_state_dict(ck["agent"], optimizers=True)
+        try:
+            self.agent.load_state_dict(ck["agent"], optimizers=True)
+        except AgentConfigError as e:
+            raise AgentConfigError(f"{path}: {e}") from None
         self.epoch, self.env_steps, self.wall_s = ck["epoch"], ck["env_steps"], ck["wall_s"]
         self.eval_wall_s = ck.get("eval_wall_s", 0.0)
         self.history = list(ck.get("history", []))
@@ -231,7 +241,10 @@ class Trainer:
     def init_from(self, path: Path) -> None:
         """Start from another run's weights and normaliser (curriculum): replay and optimiser fresh."""
         ck = load_checkpoint(path)
-        self.agent.load_state_dict(ck["agent"], optimizers=False)
+        try:  # an actor-only policy (a final policy's compact export) has no critic to go on training
+            self.agent.load_state_dict(ck["agent"], optimizers=False)
+        except AgentConfigError as e:
+            raise AgentConfigError(f"{path}: {e}") from None
         self.log(f"initialised from {path} (weights + normaliser; fresh replay and optimiser)")
 
     # ------------------------------------------------------------------ loop
