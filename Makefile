@@ -15,7 +15,7 @@ RESUME ?=
 VARIANTS ?= $(VARIANT)
 SEEDS  ?= $(SEED)
 
-.PHONY: lock setup test test-slow docs demo pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-detector-train bench-detector-schedule bench-rl bench-replay bench-collect bench-devices bench-allocator clean
+.PHONY: lock setup test test-slow docs demo show-preset pipeline smoke paper eval-real-detector dataset detector rl bench-env bench-dataset bench-detector bench-detector-train bench-detector-schedule bench-rl bench-replay bench-collect bench-devices bench-allocator clean
 
 $(STAMP): pyproject.toml scripts/setup.sh constraints.txt
 	bash scripts/setup.sh
@@ -46,6 +46,10 @@ test-slow: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m pipelines.scene_demo --seed $(SEED) --out $(OUT)/demo/scenes.png --stats $(OUT)/demo/scene_stats.json
 	@echo "open $(OUT)/demo/scenes.png"
+
+## show-preset: every number of PRESET's stages, one `section.field = value` a line (ARGS="--set ..." shows overrides)
+show-preset: $(STAMP)
+	$(PY) -m pipelines.show_preset --preset $(PRESET) $(ARGS)
 
 ## pipeline: the whole chain for VARIANT, SEED: dataset -> detector -> rl -> eval-real-detector (+ Table 1, Fig. 2)
 pipeline: $(STAMP)

@@ -51,15 +51,15 @@ def make_step(workload: str):
     if workload == "detector-step":
         from detector_training import step_fn
 
-        from perception.detector_stage import resolve_detector_preset
+        from control.experiments.registry import preset
 
-        cfg = resolve_detector_preset("cpu", seed=0)
+        cfg = preset("cpu").detector
         return step_fn(cfg.model, cfg.train, torch.device("cpu"))
     if workload == "detector-inference":  # what the real-detector evaluation runs at every env step
-        from perception.detector_stage import resolve_detector_preset
+        from control.experiments.registry import preset
         from perception.frcnn import FasterRCNNDetector, build_model
 
-        cfg = resolve_detector_preset("cpu", seed=0).model
+        cfg = preset("cpu").detector.model
         torch.manual_seed(0)
         det = FasterRCNNDetector(build_model(replace(cfg, pretrained=False)).eval(), cfg, 0.0)
         image = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)

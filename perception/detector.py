@@ -127,16 +127,31 @@ class SimulatedDetectorParams:
 
     @classmethod
     def from_json(cls, path: str | Path) -> "SimulatedDetectorParams":
+        """The file `to_json` wrote. Raises FileNotFoundError, or ValueError in one line naming ``path`` and what
+        is wrong with it: not a readable file, not JSON, not a JSON object, a missing key, or curves of the wrong
+        shape."""
         path = Path(path)
+        expected = "expected detection_probability{v,y} and box_sigma_px{v,y} as SimulatedDetectorParams.to_json writes"
         try:
-            return cls.from_dict(json.loads(path.read_text()), source=str(path))
+            text = path.read_text()
         except FileNotFoundError:
             raise FileNotFoundError(f"{path}: no simulated-detector calibration here; `make detector` writes one") from None
-        except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
-            raise ValueError(
-                f"{path} is not a simulated-detector JSON ({e}); expected keys detection_probability{{v,y}}, "
-                f"box_sigma_px{{v,y}} as written by SimulatedDetectorParams.to_json"
-            ) from None
+        except (OSError, UnicodeDecodeError) as e:
+            what = "not a readable file" if isinstance(e, OSError) else "not JSON (not even text)"
+            raise ValueError(f"{path} is not a simulated-detector calibration: {what} ({type(e).__name__})") from None
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path} is not a simulated-detector calibration: not JSON ({e}); {expected}") from None
+        if not isinstance(d, dict):
+            raise ValueError(f"{path} is not a simulated-detector calibration: not a JSON object "
+                             f"(a {type(d).__name__}); {expected}")
+        try:
+            return cls.from_dict(d, source=str(path))
+        except KeyError as e:
+            raise ValueError(f"{path} is not a simulated-detector calibration: missing key {e}; {expected}") from None
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{path} is not a simulated-detector calibration: wrong shape ({e}); {expected}") from None
 
 
 class SimulatedDetector:

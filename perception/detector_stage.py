@@ -1,6 +1,7 @@
-"""The detector stage of the paper's chain as one typed call: the presets, the configuration a command line's
-overrides give, then `train_and_calibrate` (build, resume or init, fit, evaluate with pycocotools overall and
-by visibility, calibrate the simulated detector, plot, metrics.json).
+"""The detector stage of the paper's chain as one typed call: the presets, the configuration its init weights
+give (`with_init_weights`; a command line's ``--set detector.FIELD=VALUE`` overrides are applied by
+`control.experiments.registry`), then `train_and_calibrate` (build, resume or init, fit, evaluate with
+pycocotools overall and by visibility, calibrate the simulated detector, plot, metrics.json).
 
 The caller opens the dataset (`data.generate.open_dataset`, which checks the image size against
 ``model_cfg.image_size_px``) and passes its manifest in; progress bars are injected (``progress``), so this
@@ -41,10 +42,6 @@ ProgressFactory = Callable[..., object]
 class DetectorStageError(ValueError):
     """Something the user can fix before the detector stage can run: an empty training split, a checkpoint
     of another model configuration, --eval-only without a checkpoint. The message names the fix."""
-
-
-class DetectorSettingError(DetectorStageError):
-    """A command-line override the preset cannot take; the message names the flag, the value and the fix."""
 
 
 @dataclass(frozen=True)
@@ -101,64 +98,28 @@ def _warn_to_stderr(line: str) -> None:
     print(f"warning: {line}", file=sys.stderr)
 
 
-def resolve_detector_preset(preset: str, *, seed: int = 0, backbone: str | None = None, weights: Path | None = None,
-                            torchvision_coco: bool = False, epochs: int | None = None, input_scale: int | None = None,
-                            fpn_channels: int | None = None, checkpoint_every_s: float | None = None, score_threshold: float | None = None,
-                            snapshot_every: int | None = None,
-                            warn: Callable[[str], None] | None = _warn_to_stderr) -> DetectorPreset:
-    """The preset ``preset`` (a key of DETECTOR_PRESETS) changed by a command line's overrides, as `make
-    detector` trains it: ``seed`` into the training config; ``backbone``; init weights (``weights``, a local
-    torchvision .pth or detectron2 .pkl, or ``torchvision_coco``) make the model pretrained with torchvision's
-    1024-wide box head and 256-wide FPN (and a .pkl the detectron2 stem and pixel normalisation), none make it train from
-    scratch with no heads-only epochs; ``input_scale`` (the 64 px image is resized to 64 * input_scale px inside
-    the network; the anchors scale with it); ``fpn_channels`` (the width of the FPN, RPN head and ROI
-    features; with init weights torchvision's 256 unless given); ``epochs``, ``checkpoint_every_s``, ``score_threshold``,
-    ``snapshot_every`` (TrainConfig.snapshot_every_iters). The paper preset without init weights trains from
-    scratch: one line to ``warn``. Raises DetectorSettingError naming the flag and value (an unknown preset or
-    backbone, epochs < 1, a negative or NaN interval, a negative snapshot interval)."""
-    if preset not in DETECTOR_PRESETS:
-        raise DetectorSettingError(
-            f"--preset {preset}: unknown detector preset; choose one of {sorted(DETECTOR_PRESETS)}")
-    base = DETECTOR_PRESETS[preset]
-    model_cfg, train_cfg = base.model, replace(base.train, seed=seed)
-    if backbone:
-        try:
-            model_cfg = replace(model_cfg, backbone=backbone)
-        except ValueError as e:
-            raise DetectorSettingError(f"--backbone: {e}") from None
-    if input_scale is not None:
-        try:
-            model_cfg = replace(model_cfg, input_scale=input_scale)
-        except ValueError as e:
-            raise DetectorSettingError(f"--input-scale {input_scale}: {e}") from None
-    if fpn_channels is not None:
-        try:
-            model_cfg = replace(model_cfg, fpn_channels=fpn_channels)
-        except ValueError as e:
-            raise DetectorSettingError(f"--fpn-channels {fpn_channels}: {e}") from None
+def with_init_weights(base: DetectorPreset, *, weights: Path | None = None, torchvision_coco: bool = False,
+                      warn: Callable[[str], None] | None = None) -> DetectorPreset:
+    """``base`` as `make detector` trains it from its init: init weights (``weights``, a local torchvision .pth or
+    detectron2 .pkl, or ``torchvision_coco``) make the model pretrained with torchvision's 1024-wide box head and
+    256-wide FPN (and a .pkl the detectron2 stem and pixel normalisation), so that a COCO detection file fills
+    them; none make it train from scratch with no heads-only epochs. A preset whose init is pretrained (paper)
+    without init weights trains from scratch: one line to ``warn``. A command line's ``--set detector.FIELD``
+    overrides apply after this (`control.experiments.registry.preset`), so an explicit FPN width wins."""
+    model_cfg, train_cfg = base.model, base.train
     pretrained = bool(weights or torchvision_coco)
     if pretrained:
-        # torchvision's 1024-wide box head and 256-wide FPN, so a COCO detection file fills them too
-        model_cfg = replace(model_cfg, box_head_dim=1024, fpn_channels=256 if fpn_channels is None else fpn_channels)
+        model_cfg = replace(model_cfg, box_head_dim=1024, fpn_channels=256)
     if pretrained != model_cfg.pretrained:
+        if not pretrained and warn:
+            warn(f"the preset's init is a COCO-pretrained {model_cfg.backbone} FPN; without --weights it trains "
+                 "from scratch (see README, 'Detector weights')")
         model_cfg = replace(model_cfg, pretrained=pretrained)
         if not pretrained:
             train_cfg = replace(train_cfg, heads_only_epochs=0)
-    if preset == "paper" and not pretrained and warn:
-        warn("the paper preset's init is a COCO-pretrained ResNet-101 FPN; without --weights it trains "
-             "from scratch (see README, 'Detector weights')")
     if weights and is_detectron2_file(weights):
         model_cfg = detectron2_model_config(model_cfg)
-    for flag, field, value in (("--epochs", "epochs", epochs),
-                               ("--checkpoint-every-s", "checkpoint_every_s", checkpoint_every_s),
-                               ("--snapshot-every", "snapshot_every_iters", snapshot_every)):
-        if value is not None:
-            try:
-                train_cfg = replace(train_cfg, **{field: value})
-            except ValueError as e:
-                raise DetectorSettingError(f"{flag} {value}: {e}") from None
-    threshold = score_threshold if score_threshold is not None else base.score_threshold
-    return DetectorPreset(model_cfg, train_cfg, threshold, base.dataset_preset)
+    return replace(base, model=model_cfg, train=train_cfg)
 
 
 def init_weights(model, model_cfg: DetectorModelConfig, weights: Path | None = None,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Sequence
 
 from data.io import REPO
 
@@ -62,40 +63,48 @@ class _LogProgress:
         self.close()
 
 
-def detector_stage(preset: str, *, seed: int = 0, dataset_root: Path | None = None, out: Path | None = None,
-                   threads: int = 2, weights: Path | None = None, torchvision_coco: bool = False,
-                   backbone: str | None = None, input_scale: int | None = None, fpn_channels: int | None = None,
-                   epochs: int | None = None, checkpoint_every_s: float | None = None, snapshot_every: int | None = None,
-                   score_threshold: float | None = None, eval_only: bool = False, device: str = "auto") -> int:
-    """The detector stage as `make detector` and `make pipeline` run it: resolve the preset with the
-    command line's overrides, open the dataset, `perception.detector_stage.train_and_calibrate`, print the
-    headline metrics. Returns 0, 2 (a mistake the user can fix, said in one line) or 3 (training diverged)."""
+def add_settings_argument(parser, stages: str) -> None:
+    """``--set SECTION.FIELD=VALUE`` (repeatable) on a stage's command line; ``stages`` says in words which
+    sections it takes (`control.experiments.registry`: `make show-preset` prints them all)."""
+    parser.add_argument("--set", dest="settings", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                        help=f"override one number of the preset ({stages}), e.g. --set detector.epochs=2; applied "
+                             "after the dedicated flags; repeatable; `make show-preset` lists every field")
+
+
+def detector_stage(preset: str, *, settings: Sequence[str] = (), flags: Sequence = (),
+                   dataset_root: Path | None = None, out: Path | None = None, threads: int = 2,
+                   weights: Path | None = None, torchvision_coco: bool = False, eval_only: bool = False,
+                   device: str = "auto") -> int:
+    """The detector stage as `make detector` and `make pipeline` run it: the preset with its init weights, the
+    dedicated flags (``flags``: `control.experiments.registry.Flag`, e.g. ``--epochs``) and ``settings``
+    (``--set detector.FIELD=VALUE``) applied (`control.experiments.registry.preset`), open the dataset,
+    `perception.detector_stage.train_and_calibrate`, print the headline metrics. Returns 0, 2 (a mistake the
+    user can fix, said in one line) or 3 (training diverged)."""
     import json
 
     import torch
 
+    from control.agents import AgentConfigError
+    from control.experiments.registry import preset as resolve_preset
     from data.generate import DatasetError, open_dataset
-    from perception.detector_stage import (
-        DetectorStageError, headline_metrics, resolve_detector_preset, train_and_calibrate,
-    )
+    from perception.detector_stage import DetectorStageError, headline_metrics, train_and_calibrate
     from perception.detector_train import NonFiniteLossError
     from perception.devices import DeviceError
     from perception.frcnn import WeightsError
 
     warn = lambda line: print(f"warning: {line}", file=sys.stderr)  # noqa: E731
     try:
-        cfg = resolve_detector_preset(preset, seed=seed, backbone=backbone, input_scale=input_scale,
-                                      fpn_channels=fpn_channels, weights=weights, torchvision_coco=torchvision_coco, epochs=epochs,
-                                      checkpoint_every_s=checkpoint_every_s, snapshot_every=snapshot_every,
-                                      score_threshold=score_threshold, warn=warn)
+        cfg = resolve_preset(preset, settings, flags=flags, stages=("detector",), weights=weights,
+                             torchvision_coco=torchvision_coco, warn=warn).detector
         torch.set_num_threads(threads)
         dataset_root = dataset_root or artifacts_dir(cfg.dataset_preset) / "dataset"
         out = out or artifacts_dir(preset) / "detector"
         manifest = open_dataset(dataset_root, image_size_px=cfg.model.image_size_px)
-        result = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, dataset_root, manifest, out, seed,
+        result = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, dataset_root, manifest, out,
+                                     cfg.train.seed,
                                      preset_name=preset, weights=weights, torchvision_coco=torchvision_coco,
                                      eval_only=eval_only, log=print, warn=warn, progress=progress, device=device)
-    except (DetectorStageError, DatasetError, WeightsError, DeviceError) as e:
+    except (AgentConfigError, DetectorStageError, DatasetError, WeightsError, DeviceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except NonFiniteLossError as e:

@@ -1,17 +1,21 @@
 """`make dataset`: render the detector's amodal COCO dataset, resumably, on both cores.
 
-    python -m pipelines.dataset --preset cpu [--seed 0] [--out DIR] [--workers 2]
+    python -m pipelines.dataset --preset cpu [--seed 0] [--out DIR] [--workers 2] [--set dataset.FIELD=VALUE]
+
+Every number of the dataset is ``--set dataset.FIELD=VALUE`` (``dataset.world.FIELD`` for the scenes; `make
+show-preset` lists them); --seed, --n-train and --n-val are short for dataset.seed, .n_train and .n_val (the --set
+ones apply after them).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 from pathlib import Path
 
-from data.generate import DATASET_PRESETS, DatasetError, build_dataset
-from pipelines.common import PRESETS, artifacts_dir, progress
+from control.experiments.registry import Flag, SettingError, preset
+from data.generate import DatasetError, build_dataset
+from pipelines.common import PRESETS, add_settings_argument, artifacts_dir, progress
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -23,15 +27,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n-train", type=int, default=None)
     p.add_argument("--n-val", type=int, default=None)
     p.add_argument("--gallery", type=Path, default=None, help="gallery PNG (default <out>/gallery.png)")
+    add_settings_argument(p, "dataset.FIELD, dataset.world.FIELD")
     args = p.parse_args(argv)
-    cfg = replace(DATASET_PRESETS[args.preset], seed=args.seed)
-    if args.n_train is not None or args.n_val is not None:
-        try:
-            cfg = replace(cfg, n_train=args.n_train if args.n_train is not None else cfg.n_train,
-                          n_val=args.n_val if args.n_val is not None else cfg.n_val)
-        except DatasetError as e:
-            print(f"error: {e} (--n-train / --n-val)", file=sys.stderr)
-            return 2
+    flags = [Flag(flag, f"dataset.{name}", value) for flag, name, value in (
+        ("--seed", "seed", args.seed), ("--n-train", "n_train", args.n_train), ("--n-val", "n_val", args.n_val))
+        if value is not None]
+    try:
+        cfg = preset(args.preset, args.settings, flags=flags, stages=("dataset",)).dataset
+    except SettingError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     root = args.out or artifacts_dir(args.preset) / "dataset"
     try:
         build_dataset(cfg, root, preset=args.preset, workers=args.workers, gallery_path=args.gallery,

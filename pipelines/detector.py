@@ -2,6 +2,7 @@
 pycocotools (overall and by visibility), and calibrate the simulated detector against it.
 
     python -m pipelines.detector --preset cpu [--weights FILE | --torchvision-coco] [--seed 0]
+                                 [--set detector.FIELD=VALUE]
 
 Writes to artifacts/<preset>/detector/: last.pt (resumable: written at every epoch end and every
 --checkpoint-every-s seconds inside an epoch, 300 by default), last.prev.pt (the one it replaced),
@@ -10,6 +11,11 @@ SimulatedDetectorParams.from_json), detection_rate_vs_v.png, predictions.png. An
 from last.pt where it stopped, mid-epoch included, and trains on to the same weights as an uninterrupted
 one; a damaged last.pt is reported in one line and the run resumes from last.prev.pt. The stage itself is
 perception.detector_stage.train_and_calibrate (its loop perception.detector_train.fit).
+
+Every number of the model and its training is ``--set detector.FIELD=VALUE`` (`make show-preset` lists them);
+--seed, --backbone, --input-scale, --fpn-channels, --epochs, --checkpoint-every-s, --snapshot-every and
+--score-threshold are short for detector.seed, .backbone, .input_scale, .fpn_channels, .epochs,
+.checkpoint_every_s, .snapshot_every_iters and .score_threshold (the --set ones apply after them).
 """
 
 from __future__ import annotations
@@ -18,8 +24,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from control.experiments.registry import Flag
 from perception.devices import DEVICE_CHOICES
-from pipelines.common import PRESETS, detector_stage
+from pipelines.common import PRESETS, add_settings_argument, detector_stage
+
+#: flag -> the detector field it is short for (--set detector.FIELD=VALUE)
+FLAGS = {"--seed": "seed", "--backbone": "backbone", "--input-scale": "input_scale", "--fpn-channels": "fpn_channels",
+         "--epochs": "epochs", "--checkpoint-every-s": "checkpoint_every_s", "--snapshot-every": "snapshot_every_iters",
+         "--score-threshold": "score_threshold"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,13 +60,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-only", action="store_true", help="skip training: evaluate last.pt")
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                    help="where training and evaluation compute (auto: CUDA when torch sees a GPU)")
+    add_settings_argument(p, "detector.FIELD: the model's and its training's fields, the score threshold")
     args = p.parse_args(argv)
-    return detector_stage(args.preset, seed=args.seed, dataset_root=args.dataset, out=args.out, threads=args.threads,
-                          weights=args.weights, torchvision_coco=args.torchvision_coco, backbone=args.backbone,
-                          input_scale=args.input_scale, fpn_channels=args.fpn_channels, epochs=args.epochs, checkpoint_every_s=args.checkpoint_every_s,
-                          snapshot_every=args.snapshot_every,
-                          score_threshold=args.score_threshold, eval_only=args.eval_only,
-                          device=args.device)
+    flags = [Flag(flag, f"detector.{name}", value) for flag, name in FLAGS.items()
+             if (value := getattr(args, flag[2:].replace("-", "_"))) is not None]
+    return detector_stage(args.preset, settings=args.settings, flags=flags, dataset_root=args.dataset, out=args.out,
+                          threads=args.threads, weights=args.weights, torchvision_coco=args.torchvision_coco,
+                          eval_only=args.eval_only, device=args.device)
 
 
 if __name__ == "__main__":

@@ -16,19 +16,22 @@ detector and settings is skipped; the detector is named by its weights (a SHA-25
 detector retrained to the same last.pt evaluates every policy again, and the table counts only the
 evaluations of one detector and settings (it names those it leaves out). The evaluation itself is
 `control.experiments.evaluation`.
+
+Every number of the evaluation is ``--set eval.FIELD=VALUE`` (`make show-preset` lists them); --episodes, --videos
+and --score-threshold are short for eval.episodes, .videos and .score_threshold (the --set ones apply after them).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 from control.agents import AgentConfigError
-from control.experiments.evaluation import EVAL_PRESETS, evaluate_runs, report
+from control.experiments.evaluation import evaluate_runs, report
+from control.experiments.registry import Flag, preset
 from perception.devices import DEVICE_CHOICES
-from pipelines.common import PRESETS, artifacts_dir, progress
+from pipelines.common import PRESETS, add_settings_argument, artifacts_dir, progress
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                    help="where the real detector and the policies compute (auto: CUDA when torch sees a GPU)")
+    add_settings_argument(p, "eval.FIELD")
     args = p.parse_args(argv)
     import torch
 
@@ -53,9 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     root = artifacts_dir(args.preset)
     out_root = args.out or root / "eval"
     try:
-        cfg = EVAL_PRESETS[args.preset]
-        cfg = replace(cfg, **{k: v for k, v in (("episodes", args.episodes), ("videos", args.videos),
-                                                ("score_threshold", args.score_threshold)) if v is not None})
+        flags = [Flag(flag, f"eval.{name}", value) for flag, name, value in (
+            ("--episodes", "episodes", args.episodes), ("--videos", "videos", args.videos),
+            ("--score-threshold", "score_threshold", args.score_threshold)) if value is not None]
+        cfg = preset(args.preset, args.settings, flags=flags, stages=("eval",)).eval
         evaluate_runs(args.preset, root, args.variants, args.seeds, cfg, detector_path=args.detector,
                       out_root=out_root, tag=args.tag, progress=progress, device=args.device)
     except (ValueError, FileNotFoundError, AgentConfigError) as e:

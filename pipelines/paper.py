@@ -11,6 +11,11 @@ Finished stages are skipped and interrupted ones resume (control.experiments.cur
 evaluated policies are not evaluated again (control.experiments.evaluation). Writes artifacts/<preset>/paper/:
 table1.md/.json, fig2.png (success vs env steps, mean with shaded standard error over seeds),
 fig2_curves.csv. The experiment itself is `control.experiments.paper.run_paper`.
+
+``--set SECTION.FIELD=VALUE`` reaches the two stages it runs: the learner's sections (agent., ddpg., loop., ...;
+every cell trains with them, as with `make rl ARGS="--set ..."`) and eval.FIELD; `make show-preset` lists every
+field. The dataset's and the detector's sections are refused: `make dataset`, `make detector` (or `make pipeline`)
+take them.
 """
 
 from __future__ import annotations
@@ -22,10 +27,11 @@ from pathlib import Path
 from control.experiments.export import export_results
 from control.experiments.grid import ENGINES, GridError
 from control.experiments.paper import run_paper
+from control.experiments.registry import preset, split_settings
 from control.experiments.runs import user_errors
 from control.experiments.variants import GRID
 from perception.devices import DEVICE_CHOICES
-from pipelines.common import PRESETS, artifacts_dir, progress
+from pipelines.common import PRESETS, add_settings_argument, artifacts_dir, progress
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,14 +58,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpus-per-cell", type=float, default=2,
                    help="CPUs each cell reserves (its 2 env workers and its updates at the cpu preset)")
     p.add_argument("--retries", type=int, default=2, help="tries again of a cell whose worker died or hit an OSError")
+    add_settings_argument(p, "the learner's sections and eval.FIELD")
     args = p.parse_args(argv)
     import torch
 
     torch.set_num_threads(2)  # the evaluation's (eval-real-detector --threads); training sets its own
     root = artifacts_dir(args.preset)
     try:
+        stages = ("rl", "eval")  # what it runs: the learner's settings go to every cell, eval's to the evaluation
+        cfg, rl_settings = preset(args.preset, args.settings, stages=stages), split_settings(args.settings, stages)["rl"]
         run_paper(args.preset, root, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval, progress=progress,
-                  tag=args.tag, device=args.device, sim_detector=args.sim_detector, engine=args.engine,
+                  eval_cfg=cfg.eval, settings=rl_settings, tag=args.tag, device=args.device,
+                  sim_detector=args.sim_detector, engine=args.engine,
                   ray_cpus=args.ray_cpus, cpus_per_cell=args.cpus_per_cell, retries=args.retries, export=args.export)
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)

@@ -3,11 +3,14 @@
     python -m pipelines.pipeline --preset cpu [--variant cam-active-abstr] [--seed 0]   # `make pipeline`
     python -m pipelines.pipeline --preset smoke --check                                  # `make smoke`
     python -m pipelines.pipeline --preset cpu --sim-detector paper        # train with the paper's p(v)
+    python -m pipelines.pipeline --preset smoke --set dataset.n_train=96 --set detector.epochs=1 --set eval.episodes=5
 
 The cpu and smoke presets train with the occlusion-calibrated simulated detector the detector stage fits.
 
 Every stage resumes or skips what is done, so rerunning after an interruption continues. ``--check``
 then verifies that each stage's products exist and are well-formed (CI runs it on the smoke preset).
+``--set SECTION.FIELD=VALUE`` (every section: dataset., detector., the learner's, eval.; `make show-preset` lists
+them) goes to the stage it belongs to, as that stage's own ``--set``.
 """
 
 from __future__ import annotations
@@ -23,10 +26,11 @@ from pathlib import Path
 
 from control.experiments.grid import GridError
 from control.experiments.paper import run_paper
+from control.experiments.registry import preset, split_settings
 from control.experiments.runs import user_errors
-from data.generate import DATASET_PRESETS, build_dataset
+from data.generate import build_dataset
 from perception.devices import DEVICE_CHOICES
-from pipelines.common import PRESETS, artifacts_dir, detector_stage, progress
+from pipelines.common import PRESETS, add_settings_argument, artifacts_dir, detector_stage, progress
 
 
 class ProductError(RuntimeError):
@@ -166,9 +170,9 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
     return checked
 
 
-def _detector_stage(preset: str, out: Path, device: str = "auto") -> int:
-    """`make detector` at ``preset`` with its defaults (seed 0, 2 threads)."""
-    return detector_stage(preset, out=out, device=device)
+def _detector_stage(preset: str, out: Path, device: str = "auto", settings: list[str] | None = None) -> int:
+    """`make detector` at ``preset`` with its defaults (seed 0, 2 threads) and the detector's ``settings``."""
+    return detector_stage(preset, out=out, device=device, settings=settings or [])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -182,15 +186,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sim-detector", default=None, metavar="paper|calibrated|auto|FILE",
                    help="the simulated detector in training (default: the preset's; see `make rl`): 'auto' or "
                         "'calibrated' train with the one fitted to this pipeline's detector")
+    add_settings_argument(p, "every section, each to its stage")
     args = p.parse_args(argv)
-    from perception.detector_stage import DETECTOR_PRESETS
+    try:  # every setting checked before the first stage starts
+        cfg, by_stage = preset(args.preset, args.settings), split_settings(args.settings)
+        ds_preset = cfg.detector.dataset_preset
+        ds_cfg = cfg.dataset if ds_preset == args.preset else preset(ds_preset, by_stage["dataset"]).dataset
+    except user_errors() as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
     t0 = time.time()
     stamp = lambda name: print(f"\n########## {name} ({args.preset} preset, {(time.time() - t0) / 60:.1f} min)", flush=True)
     stamp("1/4 dataset")
-    ds_preset = DETECTOR_PRESETS[args.preset].dataset_preset
     try:
-        build_dataset(DATASET_PRESETS[ds_preset], artifacts_dir(ds_preset) / "dataset", preset=ds_preset,
+        build_dataset(ds_cfg, artifacts_dir(ds_preset) / "dataset", preset=ds_preset,
                       progress=lambda total, done: progress(total, "rendering", initial=done))
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
@@ -200,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     if (det / "metrics.json").exists() and (det / "metrics.json").stat().st_mtime >= (det / "last.pt").stat().st_mtime:
         print(f"detector already trained and evaluated ({det}); skipping")
     else:
-        rc = _detector_stage(args.preset, det, device=args.device)
+        rc = _detector_stage(args.preset, det, device=args.device, settings=by_stage["detector"])
         if rc:
             return rc
     stamp("3/4 rl + 4/4 eval-real-detector")
@@ -209,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(2)  # the evaluation's (eval-real-detector --threads); training sets its own
     try:
         run_paper(args.preset, artifacts_dir(args.preset), [args.variant], [args.seed], progress=progress,
-                  device=args.device, sim_detector=args.sim_detector, engine="local")
+                  device=args.device, sim_detector=args.sim_detector, engine="local", eval_cfg=cfg.eval,
+                  settings=by_stage["rl"])
     except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

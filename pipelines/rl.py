@@ -20,6 +20,7 @@ from pathlib import Path
 from control.agents import AgentConfigError
 from control.agents.ddpg import NonFiniteLossError
 from control.experiments.curriculum import train_curriculum
+from control.experiments.registry import preset
 from control.experiments.runs import ExperimentError, read_stage_record
 from control.experiments.variants import VARIANTS
 from perception.devices import DEVICE_CHOICES, DeviceError
@@ -37,8 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs per stage")
     p.add_argument("--n-envs", type=int, default=None)
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override one number of the preset, e.g. --set agent.critic=privileged --set ddpg.batch_size=256 "
-                        "(recorded in config.json); repeatable")
+                   help="override one number of the learner's preset, e.g. --set agent.critic=privileged --set "
+                        "ddpg.batch_size=256 (recorded in config.json); repeatable; `make show-preset` lists every field")
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                    help="where the updates run (auto: CUDA when torch sees a GPU); collection acts on the CPU")
     p.add_argument("--tag", default="", help="run folder <variant>+<tag> (keeps an ablation apart from the preset's run)")
@@ -53,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
             args.variant, args.seed = rec["variant"], rec["seed"]
             args.settings = args.settings or rec.get("settings", [])
             args.tag = args.tag or rec.get("tag", "")  # its simulated detector: train_curriculum reads its record
+        preset(args.preset, args.settings, stages=("rl",))  # a section of another stage is refused, naming its command
         train_curriculum(args.variant, args.preset, args.seed, artifacts_dir(args.preset), overrides=overrides,
                          settings=args.settings, tag=args.tag, resume=args.resume, stage=args.stage, init=args.init,
                          device=args.device, sim_detector=args.sim_detector)

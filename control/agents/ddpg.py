@@ -29,6 +29,15 @@ LEGACY_IDENTITY = {"critic": "symmetric", "image_merge": "after_first", "camera_
                    "twin_critics": False, "aux_head": False}
 
 
+#: The keys of `DDPGAgent.state_dict` that acting reads: what an actor-only policy keeps (the compact export of a
+#: final policy, control.experiments.export.export_policy), loaded with ``load_state_dict(s, need_critic=False)``.
+ACTING_KEYS = ("identity", "agent_config", "ddpg_config", "actor", "normalizer", "updates")
+
+ACTOR_ONLY_MESSAGE = ("holds the actor only (the compact export of a final policy, for evaluation): nothing trains "
+                      "from it; start from the stage's checkpoint.pt, or a full export (a stage another stage or "
+                      "variant starts from)")
+
+
 def _as_float(out):
     """A network's outputs (a tensor, a tuple of them, None) as fp32 tensors."""
     if isinstance(out, torch.Tensor):
@@ -109,6 +118,8 @@ class DDPGAgent:
         self.normalizer = Normalizer(in_dim, ddpg_cfg.norm_std_floor, ddpg_cfg.norm_clip)
         self.rng = np.random.default_rng(seed)
         self.updates = 0
+        self.actor_only = False
+        """Loaded from an actor-only policy (`load_state_dict`, need_critic=False): acts, never updates or saves."""
         self._compiled: dict[str, torch.nn.Module] = {}
         self.precision = resolve_precision(ddpg_cfg.precision, self.device)
         """'fp32' or 'bf16': what the update's network passes compute in (DDPGConfig.precision resolved here)."""
@@ -277,6 +288,8 @@ class DDPGAgent:
         return None if batch.discount is None else self._tensor(batch.discount)
 
     def update(self, batch: Batch) -> dict[str, float]:
+        if self.actor_only:
+            raise AgentConfigError(f"this agent was loaded from a policy that {ACTOR_ONLY_MESSAGE}")
         d = self.ddpg
         vec, next_vec, img, next_img, c_vec, c_next_vec, c_img, c_next_img = self._inputs(batch)
         if self.cfg.augment_shift_px and img is not None:
@@ -405,6 +418,8 @@ class DDPGAgent:
                 "twin_critics": self.ddpg.twin_critics, "aux_head": self.aux_head is not None}
 
     def state_dict(self, optimizers: bool = True) -> dict:
+        if self.actor_only:  # its critic is the untrained one it was built with
+            raise AgentConfigError(f"this agent was loaded from a policy that {ACTOR_ONLY_MESSAGE}")
         s = {"identity": self.identity(), "agent_config": to_dict(self.cfg), "ddpg_config": to_dict(self.ddpg),
              "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
              "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
@@ -419,7 +434,10 @@ class DDPGAgent:
             s["actor_opt"], s["critic_opt"] = self.actor_opt.state_dict(), self.critic_opt.state_dict()
         return s
 
-    def load_state_dict(self, s: dict, optimizers: bool = True) -> None:
+    def load_state_dict(self, s: dict, optimizers: bool = True, need_critic: bool = True) -> None:
+        """The weights and normalisers of ``s`` (`state_dict`). ``need_critic=False``: for acting, where ``s`` may
+        hold only ACTING_KEYS (an actor-only policy); the agent then refuses to update or be saved. A state without
+        a critic where ``need_critic`` is refused (AgentConfigError)."""
         mine, theirs = self.identity(), {**LEGACY_IDENTITY, **s.get("identity", {})}
         # the camera policy may change along the curriculum (static-camera pretraining of an active
         # agent): architecture and shapes must match
@@ -429,6 +447,13 @@ class DDPGAgent:
                 f"checkpoint is of another agent: {diff} (checkpoint, this run). Use a checkpoint of the same "
                 f"architecture and observation size, or start without one"
             )
+        if "critic" not in s:
+            if need_critic:
+                raise AgentConfigError(f"the policy {ACTOR_ONLY_MESSAGE}")
+            self.load_acting_state(s)
+            self.actor_only = True
+            return
+        self.actor_only = False
         self.actor.load_state_dict(s["actor"])
         self.critic.load_state_dict(s["critic"])
         self.actor_target.load_state_dict(s["actor_target"])

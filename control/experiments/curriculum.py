@@ -79,9 +79,10 @@ def make_agent(agent_cfg: AgentConfig, ddpg_cfg: DDPGConfig, env, seed: int = 0,
 
 
 def load_policy(checkpoint: Path, env, device: str = "cpu") -> tuple[DDPGAgent, dict]:
-    """The trained agent of a `make rl` checkpoint (written on any device), for acting in ``env`` on
-    ``device`` (its config record too). A checkpoint whose observation or image size differs from the
-    env's is refused."""
+    """The trained agent of a `make rl` checkpoint (written on any device), or of an exported policy.pt (the full
+    one of a stage another starts from, or the actor-only one of a final policy: the agent then acts but refuses
+    to update or be saved), for acting in ``env`` on ``device`` (its config record too). A checkpoint whose
+    observation or image size differs from the env's is refused."""
     from control.agents.train import load_checkpoint
 
     ck = load_checkpoint(checkpoint)
@@ -93,7 +94,7 @@ def load_policy(checkpoint: Path, env, device: str = "cpu") -> tuple[DDPGAgent, 
                        config=env.unwrapped.config, privileged_state=True)
     agent = make_agent(agent_cfg, ddpg_cfg, env, device=device)
     try:
-        agent.load_state_dict(state, optimizers=False)
+        agent.load_state_dict(state, optimizers=False, need_critic=False)
     except AgentConfigError as e:
         raise AgentConfigError(f"{checkpoint} does not fit this env: {e}") from None
     return agent, {**ck["config"], "epoch": ck["epoch"], "env_steps": ck["env_steps"], "wall_s": ck["wall_s"]}

@@ -1,7 +1,8 @@
 """The small results of a grid's runs, out of the artifacts folder and back: a stage's policy without its
-optimiser state, a (variant, seed) cell's curves, policies and evaluation into an export folder (the repository's
-results/), a cell put back from an export so that the grid trains only what is missing, and the first stages a
-cell takes from another variant that trained the same run (`borrow_stages`)."""
+optimiser state (the actor alone for a final policy), a (variant, seed) cell's curves, policies and evaluation
+into an export folder (the repository's results/), a cell put back from an export so that the grid trains only
+what is missing, and the first stages a cell takes from another variant that trained the same run
+(`borrow_stages`)."""
 
 from __future__ import annotations
 
@@ -10,20 +11,35 @@ from pathlib import Path
 from typing import Callable
 
 from control.experiments.grid import merge_cells
-from control.experiments.runs import RESTORED_POLICY, run_name, stage_dir, stage_finished, stage_policy
+from control.experiments.runs import (
+    RESTORED_POLICY, ExperimentError, run_name, stage_dir, stage_finished, stage_policy,
+)
 from control.experiments.variants import GRID, VARIANTS, shared_stages
 from data.io import save_torch, write_bytes
 
 
-def export_policy(checkpoint: Path, dest: Path) -> Path:
-    """The policy of a `make rl` stage checkpoint as ``dest`` (policy.pt): weights and normalisers, no
-    optimiser state and no RNG streams; loads with `control.experiments.curriculum.load_policy`."""
+#: ``format`` of an actor-only policy.pt (`export_policy`); a full one has no ``format`` key
+ACTOR_ONLY = "actor-only"
+
+
+def export_policy(checkpoint: Path, dest: Path, actor_only: bool = False) -> Path:
+    """The policy of a `make rl` stage checkpoint as ``dest`` (policy.pt), without optimiser state and RNG
+    streams: all weights and normalisers (actor, critic and their targets: what a stage that starts from it needs),
+    or with ``actor_only`` only what acting reads (the actor and its normaliser, the agent's identity and configs,
+    ``format`` ACTOR_ONLY; about a quarter of the size), with the record, epoch, env_steps and wall_s.
+    Both load with `control.experiments.curriculum.load_policy`; training refuses an actor-only one."""
+    from control.agents.ddpg import ACTING_KEYS
     from control.agents.train import load_checkpoint
 
     ck = load_checkpoint(Path(checkpoint))
-    ck["agent"] = {k: val for k, val in ck["agent"].items() if not k.endswith("_opt")}
-    for key in ("rng", "agent_rng", "torch_rng", "replay_index"):
-        ck.pop(key, None)
+    if actor_only:
+        ck = {"version": ck["version"], "format": ACTOR_ONLY, "epoch": ck["epoch"], "env_steps": ck["env_steps"],
+              "wall_s": ck["wall_s"], "config": ck["config"],
+              "agent": {k: val for k, val in ck["agent"].items() if k in ACTING_KEYS}}
+    else:
+        ck["agent"] = {k: val for k, val in ck["agent"].items() if not k.endswith("_opt")}
+        for key in ("rng", "agent_rng", "torch_rng", "replay_index"):
+            ck.pop(key, None)
     save_torch(Path(dest), ck)
     return Path(dest)
 
@@ -35,32 +51,34 @@ def copy_file(src: Path, dst: Path, written: list[Path]) -> None:
         written.append(dst)
 
 
-def _copy_policy(src: Path, dst: Path, written: list[Path]) -> None:
-    """A stage's policy (`stage_policy`) to ``dst``: a restored policy as it is, a
-    checkpoint without its optimiser state (`export_policy`)."""
+def _copy_policy(src: Path, dst: Path, written: list[Path], actor_only: bool = False) -> None:
+    """A stage's policy (`stage_policy`) to ``dst``: a restored policy as it is (full or actor-only, as it was
+    exported), a checkpoint without its optimiser state (`export_policy`; ``actor_only``: the actor alone)."""
     if src.name == RESTORED_POLICY:
         copy_file(src, dst, written)
     else:
-        written.append(export_policy(src, dst))
+        written.append(export_policy(src, dst, actor_only))
 
 
-def export_stage(stage: Path, dest: Path, policy: bool = True) -> list[Path]:
+def export_stage(stage: Path, dest: Path, policy: bool = True, actor_only: bool = False) -> list[Path]:
     """One stage's small results into ``dest``: its progress.csv and config.json and, with ``policy``, its
-    checkpoint as policy.pt (`export_policy`). Returns the files written (what exists of them)."""
+    checkpoint as policy.pt (`export_policy`, actor-only with ``actor_only``). Returns the files written (what
+    exists of them)."""
     stage, dest = Path(stage), Path(dest)
     written: list[Path] = []
     for name in ("progress.csv", "config.json"):
         copy_file(stage / name, dest / name, written)
     if policy and (stage / "checkpoint.pt").exists():
-        written.append(export_policy(stage / "checkpoint.pt", dest / "policy.pt"))
+        written.append(export_policy(stage / "checkpoint.pt", dest / "policy.pt", actor_only))
     return written
 
 
 def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", video: bool = True) -> list[Path]:
     """One (variant, seed) run's small results into ``dest``: per stage progress.csv and config.json, the final
-    policy (`export_policy`; where the last stage has not finished, the policy of the last finished stage in
-    that stage's folder instead, so that `restore_cell` can go on from it), the policies of the finished stages
-    that another variant takes (`borrow_stages`) in their folders, its evaluation and, with ``video``, its first
+    policy (`export_policy`, actor-only: evaluation is all that reads it, unless another variant goes on from the
+    last stage; where the last stage has not finished, the full policy of the last finished stage in that stage's
+    folder instead, so that `restore_cell` can go on from it), the full policies of the finished stages that
+    another variant takes (`borrow_stages`) in their folders, its evaluation and, with ``video``, its first
     episode video (what exists)."""
     root, dest = Path(root), Path(dest)
     name = run_name(variant, tag)
@@ -74,10 +92,12 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
     if done:
         src = stage_policy(dirs[done - 1])
         keep = run / "policy.pt" if done == len(stages) else run / stages[done - 1].name / "policy.pt"
+        lent_names = _lent_stages(variant)
         lent = {run / st.name / "policy.pt": d for st, d in zip(stages[:done], dirs)
-                if st.name in _lent_stages(variant) and stage_policy(d).exists()}
+                if st.name in lent_names and stage_policy(d).exists()}
         if src.exists():
-            _copy_policy(src, keep, written)
+            # nothing trains on from a finished cell's last stage unless another variant's curriculum goes on from it
+            _copy_policy(src, keep, written, actor_only=done == len(stages) and stages[-1].name not in lent_names)
             for dst, d in lent.items():
                 if dst != keep:
                     _copy_policy(stage_policy(d), dst, written)
@@ -165,6 +185,7 @@ def restore_export(export: Path, root: Path, tag: str = "", log: Callable[[str],
     and Table 1 counts it), and grid.json's cells that ``root``'s record lacks. Returns the export's cells."""
     export, root = Path(export), Path(root)
     cells = exported_cells(export, tag)
+    _check_export_json(export, cells, tag)
     for v, s in cells:
         if put_back := restore_cell(export, root, v, s, tag):
             log(f"{v} seed {s}: stages {put_back} put back from {export}; not trained again")
@@ -175,6 +196,26 @@ def restore_export(export: Path, root: Path, tag: str = "", log: Callable[[str],
         merge_cells(root / "paper" / "grid.json", json.loads((export / "grid.json").read_text()).get("cells", []),
                      replace=False)
     return cells
+
+
+def _check_export_json(export: Path, cells: list[tuple[str, int]], tag: str) -> None:
+    """Every JSON file of ``export`` that `restore_export` reads (grid.json, the cells' stage config.json and
+    eval.json) is a JSON object, before anything is put back; else an ExperimentError naming the file and the fix."""
+    files = [export / "grid.json"]
+    for v, s in cells:
+        run = Path(run_name(v, tag)) / f"seed{s}"
+        files += [export / "rl" / run / st.name / "config.json" for st in VARIANTS[v][1]]
+        files.append(export / "eval" / run / "eval.json")
+    for path in (f for f in files if f.exists()):
+        fix = f"restore it from git (git checkout -- {path}) or delete it to export it again"
+        try:
+            record = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ExperimentError(f"{path} is not valid JSON ({e}): a damaged file of the export {export}; "
+                                  f"{fix}") from None
+        if not isinstance(record, dict):
+            raise ExperimentError(f"{path} is not a JSON object (a {type(record).__name__}): not a file the export "
+                                  f"{export} writes; {fix}")
 
 
 def _has_run(dirs: list[Path]) -> bool:

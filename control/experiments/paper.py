@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 import json
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 from control.experiments.claims import claims_markdown, judge_claims
 from control.experiments.curriculum import train_curriculum
@@ -18,15 +18,16 @@ from control.experiments.evaluation import EVAL_PRESETS, EvalConfig, evaluate_ru
 from control.experiments.export import borrow_stages, copy_file, export_cell, restore_export
 from control.experiments.figures import eye_figure, figure2
 from control.experiments.grid import Cell, grid_time_markdown, record_cell, run_cells
-from control.experiments.runs import ExperimentError
+from control.experiments.runs import ExperimentError, sim_detector_params
 from control.experiments.variants import EVALUATED, VARIANTS
 from data.io import write_bytes, write_json, write_text
 
 
 def train_cell(variant: str, seed: int, *, preset: str, root: Path, tag: str = "", device: str = "auto",
-               sim_detector: str | None = None, export: Path | None = None,
+               sim_detector: str | None = None, export: Path | None = None, settings: Sequence[str] = (),
                log: Callable[[str], None] = print) -> list[dict]:
-    """One cell of the grid: `train_curriculum` of (variant, seed); its stage summaries.
+    """One cell of the grid: `train_curriculum` of (variant, seed), the learner's ``settings`` (``--set``) applied;
+    its stage summaries.
     With ``export``, the cell's small results go there after each stage (`export_cell`), so that a cell
     stopped mid-curriculum keeps its finished stages for `control.experiments.export.restore_cell`."""
     log(f"\n##### rl: {variant}, seed {seed} ({preset})")
@@ -35,23 +36,25 @@ def train_cell(variant: str, seed: int, *, preset: str, root: Path, tag: str = "
             f"control.experiments.variants.shared_stages); taken from it, not trained again")
     on_stage = None if export is None else (lambda _: export_cell(root, variant, seed, export, tag, video=False))
     return train_curriculum(variant, preset, seed, root, tag=tag, log=log, device=device, sim_detector=sim_detector,
-                            on_stage=on_stage)
+                            settings=settings, on_stage=on_stage)
 
 
 def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *, train: bool = True,
               evaluate: bool = True, eval_cfg: EvalConfig | None = None, tag: str = "",
               log: Callable[[str], None] = print, progress: Callable | None = None, device: str = "auto",
               sim_detector: str | None = None, engine: str = "local", ray_cpus: int | None = None,
-              cpus_per_cell: float = 2, retries: int = 2, export: Path | None = None) -> Path:
+              cpus_per_cell: float = 2, retries: int = 2, export: Path | None = None,
+              settings: Sequence[str] = ()) -> Path:
     """Train every (variant, seed) at ``preset`` through its curriculum under ``root`` (finished stages are
     skipped, interrupted ones resume), evaluate those of Table 1 with the real detector (``eval_cfg``,
     default the preset's EVAL_PRESETS entry; evaluated policies are not evaluated again), copy Table 1
     to <root>/paper and draw Fig. 2 there. Returns <root>/paper. Raises what `train_curriculum` and
     `evaluate_runs` raise (ExperimentError for an unknown variant). ``tag``: the runs of `make rl ARGS=--tag`
-    (trained, evaluated and drawn from rl/<variant>+<tag>/). ``device``: where updates, the real detector and
-    the policies compute ('auto': CUDA when torch sees a GPU). ``sim_detector``: the simulated detector in
-    training (None: the preset's; `control.experiments.runs.sim_detector_params`). ``engine``: 'local' trains
-    the cells one after the other here, 'ray' as Ray tasks of ``cpus_per_cell`` CPUs each
+    (trained, evaluated and drawn from rl/<variant>+<tag>/). ``settings``: the learner's ``--set`` items, applied to
+    every cell (`train_curriculum`; `control.experiments.registry.split_settings` picks them). ``device``: where
+    updates, the real detector and the policies compute ('auto': CUDA when torch sees a GPU). ``sim_detector``: the
+    simulated detector in training (None: the preset's; `control.experiments.runs.sim_detector_params`).
+    ``engine``: 'local' trains the cells one after the other here, 'ray' as Ray tasks of ``cpus_per_cell`` CPUs each
     (`control.experiments.grid`; a local Ray of ``ray_cpus`` CPUs, or RAY_ADDRESS's cluster), each retried
     ``retries`` times; each cell's time goes to <root>/paper/grid.json as it finishes (`record_cell`) and, with
     ``export``, its small results there and after each of its stages (`train_cell`: a grid that is stopped
@@ -71,10 +74,12 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     exported = restore_export(export, root, tag, log) if export is not None else []
     drawn_seeds = sorted(set(seeds) | {s for _, s in exported})
     if train:
+        if sim_detector:  # a file that is no calibration: one error now, not one failed cell per Ray task
+            sim_detector_params(sim_detector, root)
         cells = [Cell(v, s) for v in variants for s in seeds]
         # a Ray task logs through its own print (Ray forwards it); the local engine through ``log``
         cell_fn = functools.partial(train_cell, preset=preset, root=root, tag=tag, device=device,
-                                    sim_detector=sim_detector, export=export,
+                                    sim_detector=sim_detector, export=export, settings=list(settings),
                                     **({"log": log} if engine == "local" else {}))
         log(f"\n##### rl: {len(cells)} cells ({preset}, engine {engine})")
 

@@ -1,10 +1,15 @@
 """The learner's presets (smoke / cpu / paper), the ``--set SECTION.FIELD=VALUE`` overrides of their numbers
-with the checks that name what to fix, and the LoopConfig each curriculum stage trains with."""
+with the checks that name what to fix, and the LoopConfig each curriculum stage trains with. `coerce_setting` reads
+the value of every section's settings (the dataset's, the detector's and the evaluation's too:
+`control.experiments.registry`, where every stage's preset is)."""
 
 from __future__ import annotations
 
+import enum
 import json
-from dataclasses import dataclass, field, fields, replace
+import types
+import typing
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 from control.agents import AgentConfig, AgentConfigError, DDPGConfig, HERConfig, LoopConfig
 from control.experiments.variants import VARIANTS, Stage
@@ -82,28 +87,102 @@ PRESET_CONFIGS = {
 }
 
 
+def _json_or_text(raw: str):
+    try:
+        return json.loads(raw)
+    except json.JSONDecodeError:
+        return raw
+
+
+def _type_words(t) -> str:
+    """What a value of annotated type ``t`` is, in the words of `coerce_setting`'s refusals."""
+    args = typing.get_args(t)
+    if typing.get_origin(t) in (typing.Union, types.UnionType):
+        return " or ".join(_type_words(a) if a is not type(None) else "null" for a in args)
+    if typing.get_origin(t) is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"a list of {_type_words(args[0]).partition(' ')[2]}s"
+        inner = {_type_words(a).partition(" ")[2] for a in args}
+        return f"a list of {len(args)} {inner.pop()}s" if len(inner) == 1 else f"a list of {len(args)} values"
+    if isinstance(t, type) and issubclass(t, enum.Enum):
+        return "one of " + "|".join(str(m.value) for m in t)
+    return {bool: "true or false", int: "an int", float: "a number", str: "a string"}.get(t, f"a {t}")
+
+
+def coerce_setting(section_field: str, value: str, field_type):
+    """``value``, the text after ``=`` of ``--set SECTION.FIELD=VALUE``, as ``field_type`` (the field's annotated
+    type: int, float, bool, str, an Enum, tuple[X, ...] / tuple[X, Y], X | None; anything else: JSON, else the
+    text). Raises AgentConfigError naming the field and its type, e.g. "ddpg.batch_size takes an int, got 'abc'"."""
+    def refuse():
+        return AgentConfigError(f"{section_field} takes {_type_words(field_type)}, got {value!r}")
+
+    def coerce(raw, t):  # raw: the text, or an element of a JSON list
+        origin, args = typing.get_origin(t), typing.get_args(t)
+        if origin in (typing.Union, types.UnionType):
+            if raw is None or (isinstance(raw, str) and raw.strip().lower() in ("null", "none")):
+                if type(None) in args:
+                    return None
+                raise refuse()
+            for a in (a for a in args if a is not type(None)):
+                try:
+                    return coerce(raw, a)
+                except AgentConfigError:
+                    pass
+            raise refuse()
+        if origin is tuple:
+            items = _json_or_text(raw) if isinstance(raw, str) else raw
+            variadic = len(args) == 2 and args[1] is Ellipsis
+            if not isinstance(items, list) or (not variadic and len(items) != len(args)):
+                raise refuse()
+            return tuple(coerce(x, a) for x, a in zip(items, [args[0]] * len(items) if variadic else args))
+        if isinstance(t, type) and issubclass(t, enum.Enum):
+            try:
+                return t(raw)
+            except ValueError:
+                raise refuse() from None
+        if t is bool:
+            words = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
+            if isinstance(raw, bool) or str(raw).strip().lower() in words:
+                return raw if isinstance(raw, bool) else words[str(raw).strip().lower()]
+            raise refuse()
+        if t in (int, float):
+            number = _json_or_text(raw) if isinstance(raw, str) else raw
+            if isinstance(number, bool) or not isinstance(number, (int, float)) or (t is int and not isinstance(number, int)):
+                raise refuse()
+            return t(number)
+        if t is str:
+            text = _json_or_text(raw) if isinstance(raw, str) and raw.startswith('"') else raw
+            if not isinstance(text, str):
+                raise refuse()
+            return text
+        parsed = _json_or_text(raw) if isinstance(raw, str) else raw
+        return tuple(parsed) if isinstance(parsed, list) else parsed
+
+    return coerce(value, field_type)
+
+
 def apply_settings(preset: RLPreset, settings: list[str]) -> RLPreset:
     """``SECTION.FIELD=VALUE`` overrides of a preset (``--set``): sections agent, ddpg, her, loop,
     state_agent, state_ddpg, state_loop, stage_loop (``stage_loop.STAGE.FIELD=VALUE``, one stage's LoopConfig
     field; ``stage_epochs.STAGE=N`` is short for ``stage_loop.STAGE.epochs=N``), or finetune_epochs alone.
-    VALUE is JSON (numbers, true, null, [a, b]) or a bare string."""
+    VALUE is read as the field's annotated type (`coerce_setting`: numbers, true/false, null, [a, b] lists, a
+    bare string)."""
     sections = {f.name for f in fields(RLPreset)}
+    preset_types = typing.get_type_hints(RLPreset)
     for item in settings:
         key, sep, raw = item.partition("=")
         if not sep:
             raise AgentConfigError(f"--set {item!r}: expected SECTION.FIELD=VALUE, e.g. agent.critic=privileged")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        value = tuple(value) if isinstance(value, list) else value
         section, _, name = key.partition(".")
         if section == "stage_epochs" and name:
             section, name = "stage_loop", f"{name}.epochs"
         if section not in sections:
             raise AgentConfigError(f"--set {item!r}: unknown section {section!r}; choose one of {sorted(sections)}")
         if not name:
-            preset = replace(preset, **{section: value})
+            if is_dataclass(preset_types[section]):
+                raise AgentConfigError(f"--set {item!r}: {section} takes SECTION.FIELD=VALUE settings, e.g. "
+                                       f"{section}.{fields(preset_types[section])[0].name}=...")
+            preset = replace(preset, **{section: coerce_setting(section, raw, preset_types[section])})
             continue
         cfg = getattr(preset, section)
         if isinstance(cfg, dict):  # stage_loop.<stage>.<field>=VALUE
@@ -111,11 +190,14 @@ def apply_settings(preset: RLPreset, settings: list[str]) -> RLPreset:
             if not stage:
                 raise AgentConfigError(f"--set {item!r}: expected stage_loop.STAGE.FIELD=VALUE, "
                                        f"e.g. stage_loop.distractors.epochs=10")
+            loop_types = typing.get_type_hints(LoopConfig)
+            value = coerce_setting(key, raw, loop_types[field_]) if field_ in loop_types else _json_or_text(raw)
             preset = replace(preset, **{section: {**cfg, stage: {**cfg.get(stage, {}), field_: value}}})
             continue
         names = {f.name for f in fields(cfg)}
         if name not in names:
             raise AgentConfigError(f"--set {item!r}: {section} has no field {name!r}; fields: {sorted(names)}")
+        value = coerce_setting(key, raw, typing.get_type_hints(type(cfg))[name])
         try:
             preset = replace(preset, **{section: replace(cfg, **{name: value})})
         except (TypeError, ValueError) as e:

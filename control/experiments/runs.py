@@ -140,7 +140,13 @@ def sim_detector_params(choice: str, root: Path) -> tuple[SimulatedDetectorParam
                 f"{calib}), name a calibration JSON, or train with --sim-detector paper")
         from data.io import repo_relative
 
-        params, source = SimulatedDetectorParams.from_json(path), repo_relative(path)
+        try:
+            params, source = SimulatedDetectorParams.from_json(path), repo_relative(path)
+        except ValueError as e:  # not JSON, not the calibration's keys or shape: one line naming what to pass
+            fix = ("rerun `make detector` to write it again, or pass --sim-detector paper" if path == calib else
+                   f"pass --sim-detector a calibration.json written by `make detector` (e.g. {calib}), or one of "
+                   f"paper|calibrated|auto")
+            raise AgentConfigError(f"--sim-detector {choice}: {e}; {fix}") from None
     return params, {"choice": "paper" if source is None else ("calibrated" if choice == "calibrated" else "file"),
                     "file": source, "params": asdict(params)}
 

@@ -101,7 +101,7 @@ def test_params_json_round_trip(tmp_path):
 def test_bad_params_are_refused_with_a_message(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"detection_probability": {"v": [0, 1]}}))
-    with pytest.raises(ValueError, match="not a simulated-detector JSON"):
+    with pytest.raises(ValueError, match="not a simulated-detector calibration: missing key 'y'"):
         SimulatedDetectorParams.from_json(bad)
     with pytest.raises(FileNotFoundError, match="make detector"):
         SimulatedDetectorParams.from_json(tmp_path / "missing.json")

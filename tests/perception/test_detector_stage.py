@@ -1,6 +1,7 @@
-"""The detector stage as a library call (perception.detector_stage): the configuration a command line's
-overrides give, the errors a user can fix, and train_and_calibrate end to end on a hand-made toy dataset
-(the smoke preset's ResNet-18, one epoch of 3 iterations) with an injected progress factory."""
+"""The detector stage as a library call (perception.detector_stage): the configuration its init weights give (a
+command line's overrides: tests/control/experiments/test_registry.py), the errors a user can fix, and
+train_and_calibrate end to end on a hand-made toy dataset (the smoke preset's ResNet-18, one epoch of 3 iterations)
+with an injected progress factory."""
 
 import json
 from dataclasses import replace
@@ -11,8 +12,8 @@ import torch
 from PIL import Image
 
 from perception.detector_stage import (
-    DETECTOR_PRESETS, DetectorSettingError, DetectorStageError, evaluate_snapshots, headline_metrics,
-    resolve_detector_preset, schedule_differences, table_top_z, train_and_calibrate,
+    DETECTOR_PRESETS, DetectorStageError, evaluate_snapshots, headline_metrics, schedule_differences, table_top_z,
+    train_and_calibrate, with_init_weights,
 )
 from perception.frcnn import DetectorModelConfig
 
@@ -20,68 +21,27 @@ MANIFEST = {"config": {"world": {"table_center_m": [0.0, 0.0, 0.4], "table_half_
             "info": {"toy": True}}
 
 
-def test_defaults_are_the_preset_with_the_seed():
-    cfg = resolve_detector_preset("smoke", seed=7, warn=None)
-    base = DETECTOR_PRESETS["smoke"]
-    assert cfg.model == base.model and cfg.train == replace(base.train, seed=7)
-    assert (cfg.score_threshold, cfg.dataset_preset) == (base.score_threshold, "smoke")
-    assert resolve_detector_preset("smoke", score_threshold=0.7, epochs=5, checkpoint_every_s=0,
-                                   warn=None).train.epochs == 5
-
-
-def test_input_scale_override_changes_the_internal_size_and_nothing_else():
-    base = DETECTOR_PRESETS["cpu"].model
-    cfg = resolve_detector_preset("cpu", input_scale=1, warn=None)
-    assert cfg.model.internal_size_px == 64 and base.internal_size_px == 128
-    assert replace(cfg.model, input_scale=base.input_scale) == base
-
-
-def test_fpn_channels_override_changes_the_fpn_width_and_nothing_else():
-    base = DETECTOR_PRESETS["cpu"].model
-    cfg = resolve_detector_preset("cpu", fpn_channels=32, warn=None)
-    assert cfg.model.fpn_channels == 32
-    assert replace(cfg.model, fpn_channels=base.fpn_channels) == base
-
-
 def test_init_weights_make_the_model_pretrained(tmp_path):
-    pth = resolve_detector_preset("cpu", weights=tmp_path / "w.pth", warn=None)
+    base = DETECTOR_PRESETS["cpu"]
+    assert with_init_weights(base) == base  # no init weights: the cpu preset as it is (it trains from scratch)
+    pth = with_init_weights(base, weights=tmp_path / "w.pth")
     assert pth.model.pretrained and pth.model.box_head_dim == 1024 and not pth.model.stride_in_1x1
     assert pth.model.fpn_channels == 256  # torchvision's, whatever the preset's FPN width
-    assert resolve_detector_preset("cpu", weights=tmp_path / "w.pth", fpn_channels=64, warn=None).model.fpn_channels == 64
-    pkl = resolve_detector_preset("cpu", weights=tmp_path / "w.pkl", warn=None)
+    pkl = with_init_weights(base, weights=tmp_path / "w.pkl")
     assert pkl.model.pretrained and pkl.model.stride_in_1x1
-    coco = resolve_detector_preset("cpu", backbone="resnet50", torchvision_coco=True, warn=None)
+    coco = with_init_weights(replace(base, model=replace(base.model, backbone="resnet50")), torchvision_coco=True)
     assert coco.model.backbone == "resnet50" and coco.model.pretrained
 
 
 def test_the_paper_preset_without_weights_trains_from_scratch_and_says_so():
     lines = []
-    cfg = resolve_detector_preset("paper", warn=lines.append)
+    cfg = with_init_weights(DETECTOR_PRESETS["paper"], warn=lines.append)
     assert not cfg.model.pretrained and cfg.train.heads_only_epochs == 0
     assert len(lines) == 1 and "trains from scratch" in lines[0]
     lines.clear()
-    assert resolve_detector_preset("paper", weights="r101.pkl", warn=lines.append).train.heads_only_epochs == 5
+    coco_init = with_init_weights(DETECTOR_PRESETS["paper"], weights="r101.pkl", warn=lines.append)
+    assert coco_init.train.heads_only_epochs == 5
     assert not lines
-
-
-@pytest.mark.parametrize("overrides, names", [
-    ({"backbone": "resnet9000"}, ("--backbone", "resnet9000", "choose one of")),
-    ({"epochs": 0}, ("--epochs 0", "epochs and batch_size must be >= 1")),
-    ({"input_scale": 0}, ("--input-scale 0", "integer >= 1")),
-    ({"fpn_channels": 0}, ("--fpn-channels 0", "integer >= 1")),
-    ({"checkpoint_every_s": -5.0}, ("--checkpoint-every-s -5.0", "checkpoint_every_s must be >= 0")),
-    ({"checkpoint_every_s": float("nan")}, ("--checkpoint-every-s nan", "checkpoint_every_s must be >= 0")),
-    ({"snapshot_every": -1}, ("--snapshot-every -1", "snapshot_every_iters must be >= 0")),
-])
-def test_a_bad_override_names_the_flag_the_value_and_the_fix(overrides, names):
-    with pytest.raises(DetectorSettingError) as e:
-        resolve_detector_preset("smoke", warn=None, **overrides)
-    assert isinstance(e.value, ValueError) and all(n in str(e.value) for n in names), str(e.value)
-
-
-def test_an_unknown_preset_is_a_setting_error():
-    with pytest.raises(DetectorSettingError, match="choose one of"):
-        resolve_detector_preset("huge", warn=None)
 
 
 def test_table_top_z():
@@ -117,8 +77,9 @@ def toy_dataset(tmp_path_factory):
     return root
 
 
-def _smoke(epochs=1):
-    return resolve_detector_preset("smoke", epochs=epochs, warn=None)
+def _smoke(epochs=1, **train):
+    base = DETECTOR_PRESETS["smoke"]
+    return replace(base, train=replace(base.train, epochs=epochs, **train))
 
 
 class _Bars:
@@ -218,7 +179,7 @@ def test_snapshots_are_measured_against_iterations_and_the_last_row_is_the_stage
     from perception.coco_data import CocoCubeDataset
 
     torch.set_num_threads(2)
-    cfg, out = resolve_detector_preset("smoke", epochs=1, snapshot_every=1, warn=None), tmp_path / "det"
+    cfg, out = _smoke(1, snapshot_every_iters=1), tmp_path / "det"
     assert cfg.train.snapshot_every_iters == 1
     result = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, toy_dataset, MANIFEST, out, 0,
                                  preset_name="smoke")

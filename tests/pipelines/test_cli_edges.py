@@ -155,3 +155,40 @@ def test_device_cuda_without_a_gpu(tmp_path, capsys, tiny_dataset, stage):
     rc = main(argv + ["--device", "cuda"])
     line = _one_error_line(capsys)
     assert rc == 2 and "--device cuda" in line and "--device cpu" in line
+
+
+def test_a_sim_detector_file_that_is_no_calibration_is_one_line(tmp_path, capsys, monkeypatch):
+    from pipelines import paper, rl
+
+    monkeypatch.setattr(rl, "artifacts_dir", lambda preset: tmp_path / preset)
+    monkeypatch.setattr(paper, "artifacts_dir", lambda preset: tmp_path / preset)
+    bad = tmp_path / "README.md"
+    bad.write_text("# not a calibration\n")
+    assert rl.main(["--preset", "smoke", "--variant", "state", "--sim-detector", str(bad)]) == 2
+    line = _one_error_line(capsys)
+    assert str(bad) in line and "not JSON" in line and "`make detector`" in line and "paper|calibrated|auto" in line
+    # the grid checks it before any cell starts (a Ray task would report it as a failed cell)
+    assert paper.main(["--preset", "smoke", "--variants", "state", "--seeds", "0", "--sim-detector", str(bad)]) == 2
+    assert str(bad) in _one_error_line(capsys)
+    assert not (tmp_path / "smoke" / "rl").exists()
+
+
+def test_a_setting_of_the_wrong_type_is_one_line_naming_the_type(tmp_path, capsys, monkeypatch):
+    from pipelines import rl
+
+    monkeypatch.setattr(rl, "artifacts_dir", lambda preset: tmp_path / preset)
+    assert rl.main(["--preset", "smoke", "--variant", "state", "--set", "ddpg.batch_size=abc"]) == 2
+    assert "ddpg.batch_size takes an int, got 'abc'" in _one_error_line(capsys)
+
+
+def test_a_corrupt_grid_json_of_an_export_is_one_line_naming_it(tmp_path, capsys, monkeypatch):
+    from pipelines import paper
+
+    monkeypatch.setattr(paper, "artifacts_dir", lambda preset: tmp_path / preset)
+    export = tmp_path / "export"
+    export.mkdir()
+    (export / "grid.json").write_text('{"cells": [{"variant": ')
+    rc = paper.main(["--preset", "smoke", "--variants", "state", "--seeds", "0", "--engine", "local", "--export",
+                     str(export)])
+    line = _one_error_line(capsys)
+    assert rc == 2 and str(export / "grid.json") in line and "restore it from git" in line

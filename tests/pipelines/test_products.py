@@ -75,7 +75,7 @@ def artifacts(products, tmp_path, monkeypatch):
     shutil.copytree(products, root)
     _point_artifacts_at(monkeypatch, root)
     monkeypatch.setattr(pipeline, "build_dataset", lambda *a, **k: {})
-    monkeypatch.setattr(pipeline, "_detector_stage", lambda preset, out, device="auto": 0)
+    monkeypatch.setattr(pipeline, "_detector_stage", lambda preset, out, device="auto", settings=None: 0)
     monkeypatch.setattr(pipeline, "run_paper", lambda *a, **k: root / PRESET / "paper")
     return root / PRESET
 

@@ -111,3 +111,129 @@ def test_only_finished_shared_stages_are_taken_and_never_over_a_run_of_the_cells
     assert borrow_stages(root, "cam-active-abstr-vis", 1) is None  # it has a run of its own now
     assert borrow_stages(root, "cam-active-abstr-vis", 2) is None  # nothing trained at that seed
     assert borrow_stages(root, "cam-active-full", 1) is None  # another architecture
+
+
+def test_a_corrupt_json_file_of_an_export_is_refused_naming_it_and_the_fix(tmp_path):
+    """A truncated grid.json, eval.json or stage config.json of an export (`make paper --export DIR`) names the file
+    and says to restore it from git or delete it, before anything is put back."""
+    import pytest
+
+    from control.experiments.export import restore_export
+    from control.experiments.runs import ExperimentError
+
+    export = tmp_path / "export"
+    exported_cell(export, "cam-static", 0, 2, checkpoint(tmp_path))
+    ev = export / "eval" / "cam-static" / "seed0" / "eval.json"
+    ev.parent.mkdir(parents=True)
+    for bad in (export / "grid.json", ev, export / "rl/cam-static/seed0/distractors/config.json"):
+        good = bad.read_text() if bad.exists() else '{"cells": []}'
+        bad.write_text('{"cells": [')  # cut off mid-file
+        with pytest.raises(ExperimentError) as e:
+            restore_export(export, tmp_path / "root", log=lambda _: None)
+        line = str(e.value)
+        assert "\n" not in line and str(bad) in line and "not valid JSON" in line, line
+        assert "restore it from git" in line and "delete it" in line
+        assert not (tmp_path / "root").exists()  # nothing put back
+        bad.write_text(good)
+    (export / "grid.json").write_text("[1]")  # JSON, but not the record
+    with pytest.raises(ExperimentError, match="grid.json is not a JSON object"):
+        restore_export(export, tmp_path / "root", log=lambda _: None)
+
+
+def _trained_looking_checkpoint(tmp_path, variant):
+    """An agent saved as `make rl` saves it, its normaliser moved off the identity so that it matters in acting."""
+    import numpy as np
+
+    from control.experiments.curriculum import build_stage
+    from control.experiments.presets import PRESET_CONFIGS
+    from control.experiments.variants import VARIANTS
+
+    trainer, _ = build_stage(variant, VARIANTS[variant][1][-1], PRESET_CONFIGS["smoke"], 0, tmp_path / variant, {})
+    rng = np.random.default_rng(0)
+    dims = trainer.agent.dims
+    trainer.agent.update_normalizers(rng.normal(3, 2, (50, dims["obs"])), rng.normal(-1, 1, (50, dims["goal"])),
+                                     rng.normal(0, 1, (50, dims["privileged"])) if dims.get("privileged") else None)
+    trainer.save()
+    return trainer.checkpoint_path
+
+
+def test_an_actor_only_export_acts_as_the_checkpoint_it_came_from_and_refuses_to_train(tmp_path):
+    import numpy as np
+    import pytest
+
+    from control.agents import AgentConfigError
+    from control.experiments.export import ACTOR_ONLY, export_policy
+
+    ck = _trained_looking_checkpoint(tmp_path, "cam-active-abstr")
+    full, compact = export_policy(ck, tmp_path / "full.pt"), export_policy(ck, tmp_path / "c.pt", actor_only=True)
+    saved = torch.load(compact, weights_only=True)
+    assert saved["format"] == ACTOR_ONLY and sorted(saved["agent"]) == sorted(
+        ["identity", "agent_config", "ddpg_config", "actor", "normalizer", "updates"])
+    assert {"rng", "agent_rng", "torch_rng", "history", "replay_index"}.isdisjoint(saved)
+    assert compact.stat().st_size < 0.6 * full.stat().st_size
+    env = gym.make("control.envs:OccludedPushDistractors-v0")
+    agents = [load_policy(p, env)[0] for p in (ck, full, compact)]
+    assert [a.actor_only for a in agents] == [False, False, True]
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        args = (obs["observation"][None], obs["desired_goal"][None], obs["image"][None])
+        actions = [a.act(*args, explore=False) for a in agents]
+        np.testing.assert_array_equal(actions[2], actions[0])
+        np.testing.assert_array_equal(actions[1], actions[0])
+    assert load_policy(compact, env)[1]["variant"] == "cam-active-abstr"
+    env.close()
+    with pytest.raises(AgentConfigError, match="actor only"):
+        agents[2].state_dict()  # its critic is an untrained one: never saved as if trained
+    with pytest.raises(AgentConfigError, match="actor only"):
+        agents[2].update(None)
+    from control.experiments.curriculum import build_stage
+    from control.experiments.presets import PRESET_CONFIGS
+    from control.experiments.variants import VARIANTS
+
+    trainer, _ = build_stage("cam-active-abstr", VARIANTS["cam-active-abstr"][1][-1], PRESET_CONFIGS["smoke"], 0,
+                             tmp_path / "next", {})
+    trainer.init_from(full)  # a next stage starts from a full export
+    with pytest.raises(AgentConfigError, match=f"{compact}: the policy holds the actor only"):
+        trainer.init_from(compact)
+
+
+def test_an_export_keeps_the_actor_only_for_a_final_policy_and_everything_where_a_stage_goes_on(tmp_path, capsys):
+    """A finished cell's final policy is actor-only; the policy of a cell stopped mid-curriculum and the stages another
+    variant takes keep their critics; the mid-curriculum cell put back from the export trains its next stage."""
+    root, export = tmp_path / "root", tmp_path / "export"
+    first, last = (stage_dir(root, "cam-static", 0, st) for st in ("static-nodistr", "distractors"))
+    stage_files(first, 2, 2)
+    stage_files(last, 1, 2)
+    first.joinpath("checkpoint.pt").write_bytes(checkpoint(tmp_path / "a").read_bytes())
+    last.joinpath("checkpoint.pt").write_bytes(checkpoint(tmp_path / "b").read_bytes())
+    export_cell(root, "cam-static", 0, export)
+    run = export / "rl" / "cam-static" / "seed0"
+    assert "critic" in torch.load(run / "static-nodistr" / "policy.pt", weights_only=True)["agent"]
+    # a new checkout: put back, the distractor stage trains from the full policy, then the finished cell is exported
+    again = tmp_path / "again"
+    assert restore_cell(export, again, "cam-static", 0) == ["static-nodistr"]
+    summary = train_curriculum("cam-static", "smoke", 0, again, progress=None)
+    assert [s["stage"] for s in summary] == ["static-nodistr", "distractors"] and "restored" not in summary[1]
+    assert f"initialised from {stage_dir(again, 'cam-static', 0, 'static-nodistr') / RESTORED_POLICY}" in \
+        capsys.readouterr().out
+    export_cell(again, "cam-static", 0, export)
+    final = torch.load(run / "policy.pt", weights_only=True)
+    assert final["format"] == "actor-only" and "critic" not in final["agent"]
+    assert not (run / "static-nodistr" / "policy.pt").exists()
+    # the lent stage of cam-active-abstr (cam-active-abstr-vis goes on from active-nodistr) stays full
+    policy = checkpoint(tmp_path, "cam-active-abstr")
+    for st in ("static-nodistr", "active-nodistr", "distractors"):
+        stage_files(stage_dir(root, "cam-active-abstr", 0, st), 2, 2)
+        (stage_dir(root, "cam-active-abstr", 0, st) / "checkpoint.pt").write_bytes(policy.read_bytes())
+    export_cell(root, "cam-active-abstr", 0, export)
+    run = export / "rl" / "cam-active-abstr" / "seed0"
+    assert "critic" in torch.load(run / "active-nodistr" / "policy.pt", weights_only=True)["agent"]
+    assert "critic" not in torch.load(run / "policy.pt", weights_only=True)["agent"]
+
+
+def test_the_committed_full_policies_still_load_for_acting(tmp_path):
+    from pathlib import Path
+
+    committed = Path(__file__).resolve().parents[3] / "results/cpu/grid/rl/cam-active-abstr/seed0/policy.pt"
+    agent, record = load_policy(committed, gym.make("control.envs:OccludedPushDistractors-v0"))
+    assert not agent.actor_only and record["variant"] == "cam-active-abstr"

@@ -46,7 +46,8 @@ def test_a_grid_puts_back_the_finished_cells_of_its_export_before_it_trains(tmp_
     exported_cell(export, "cam-static", 0, 2, checkpoint(tmp_path))
     put_back = {}
 
-    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, export=None, log=print):
+    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, export=None, settings=(),
+                  log=print):
         put_back[seed] = restored_policy(stage_dir(root, variant, seed, "distractors")) is not None
         return [{"stage": "distractors", "epochs": 1, "env_steps": 100, "wall_s": 1.0, "dir": "x"}]
 
@@ -66,7 +67,8 @@ def test_a_grid_puts_back_from_its_export_the_cells_that_lend_stages_to_its_own(
     assert sorted(p.relative_to(run).as_posix() for p in run.rglob("policy.pt")) == ["active-nodistr/policy.pt", "policy.pt"]
     lent = {}
 
-    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, export=None, log=print):
+    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, export=None, settings=(),
+                  log=print):
         lent[seed] = borrow_stages(root, variant, seed, tag)
         return [{"stage": "distractors", "epochs": 1, "env_steps": 100, "wall_s": 1.0, "dir": "x"}]
 
@@ -113,7 +115,8 @@ def test_a_grid_run_in_pieces_draws_fig_2_the_claims_and_grid_json_from_its_whol
     earlier = [{"variant": "cam-static", "seed": s, "wall_s": 60.0, "stages_wall_s": 60.0, "stages": []} for s in (0, 1)]
     (export / "grid.json").write_text(json.dumps({"cells": earlier}))
 
-    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, export=None, log=print):
+    def fake_cell(variant, seed, *, preset, root, tag="", device="auto", sim_detector=None, export=None, settings=(),
+                  log=print):
         stage_files(stage_dir(root, variant, seed, "static-nodistr"), 2, 2)
         return [{"stage": "static-nodistr", "epochs": 2, "env_steps": 200, "wall_s": 60.0, "dir": "x"}]
 
@@ -129,3 +132,16 @@ def test_a_grid_run_in_pieces_draws_fig_2_the_claims_and_grid_json_from_its_whol
     assert cells == {("cam-static", 0), ("cam-static", 1), ("cam-static-absolute", 0)}
     static = next(c for c in json.loads((out / "claims.json").read_text()) if c["b"] == "cam-static")
     assert static["per_seed"]["cam-static"] == [0.6, 0.7]  # the exported evaluations, put back
+
+
+def test_the_learners_settings_reach_every_cell(tmp_path, monkeypatch):
+    given = {}
+
+    def fake_cell(variant, seed, *, preset, root, settings=(), **_):
+        given[seed] = settings
+        return [{"stage": "distractors", "epochs": 1, "env_steps": 100, "wall_s": 1.0, "dir": "x"}]
+
+    monkeypatch.setattr(paper, "train_cell", fake_cell)
+    paper.run_paper("smoke", tmp_path / "root", ["cam-static"], [0, 1], evaluate=False, engine="local",
+                    log=lambda _: None, settings=["agent.hidden=8"])
+    assert given == {0: ["agent.hidden=8"], 1: ["agent.hidden=8"]}

@@ -1,5 +1,7 @@
 """The learner's presets and the --set overrides of their numbers."""
 
+import re
+
 import pytest
 
 from control.agents import AgentConfigError
@@ -45,3 +47,34 @@ def test_stage_loop_sets_one_stages_loop_fields_and_bad_entries_are_refused():
                        ('stage_loop=[1]', "JSON object of stage")):
         with pytest.raises(AgentConfigError, match=words):
             apply_settings(cpu, [bad])
+
+
+def test_a_setting_of_the_wrong_type_names_the_fields_type():
+    cpu = PRESET_CONFIGS["cpu"]
+    for bad, words in (("ddpg.batch_size=abc", "ddpg.batch_size takes an int, got 'abc'"),
+                       ("loop.epochs=1.5", "loop.epochs takes an int, got '1.5'"),
+                       ("ddpg.batch_size=true", "ddpg.batch_size takes an int, got 'true'"),
+                       ("ddpg.actor_lr=fast", "ddpg.actor_lr takes a number, got 'fast'"),
+                       ("ddpg.twin_critics=maybe", "ddpg.twin_critics takes true or false, got 'maybe'"),
+                       ("agent.cnn_channels=[8, 16]", "agent.cnn_channels takes a list of 3 ints"),
+                       ("ddpg.target_clip=low", "ddpg.target_clip takes a list of 2 numbers or null"),
+                       ("agent.camera_override=sideways", "agent.camera_override takes one of"),
+                       ("finetune_epochs=x", "finetune_epochs takes an int, got 'x'"),
+                       ("stage_loop.distractors.epochs=1.5", "stage_loop.distractors.epochs takes an int"),
+                       ("agent=3", "agent takes SECTION.FIELD=VALUE")):
+        with pytest.raises(AgentConfigError, match=re.escape(words)):
+            apply_settings(cpu, [bad])
+
+
+def test_settings_are_coerced_to_the_fields_annotated_type():
+    from control.camera import CameraPolicy
+    from control.experiments.presets import coerce_setting
+
+    p = apply_settings(PRESET_CONFIGS["cpu"], ["ddpg.actor_lr=1", "ddpg.camera_noise_std=null", "ddpg.twin_critics=True",
+                                               "ddpg.target_clip=[-10, 0]", "her.info_keys=[\"detected\"]",
+                                               "agent.camera_override=static", "ddpg.precision=bf16"])
+    assert type(p.ddpg.actor_lr) is float and p.ddpg.actor_lr == 1.0 and p.ddpg.camera_noise_std is None
+    assert p.ddpg.twin_critics is True and p.ddpg.target_clip == (-10.0, 0.0) and p.her.info_keys == ("detected",)
+    assert p.agent.camera_override is CameraPolicy.STATIC and p.ddpg.precision == "bf16"
+    assert coerce_setting("loop.epochs", "7", int) == 7 and coerce_setting("x.y", "0.5", float | None) == 0.5
+    assert coerce_setting("x.y", "[1, 2, 3]", tuple[int, ...]) == (1, 2, 3)

@@ -28,3 +28,26 @@ def test_sim_detector_choices_resolve_to_the_paper_curve_the_calibration_or_a_fi
         got, record = sim_detector_params(choice, tmp_path)
         assert got == params and record["choice"] == name and record["params"]["source"] == "test"
     assert PRESET_CONFIGS["paper"].sim_detector == "paper"
+
+
+@pytest.mark.parametrize("content, what", [("hello, not JSON", "not JSON"), ("[1, 2]", "not a JSON object"),
+                                           ('{"source": "x"}', "missing key"),
+                                           ('{"detection_probability": {"v": [0, 1], "y": [0]}, '
+                                            '"box_sigma_px": {"v": [0, 1], "y": [1, 0]}}', "wrong shape")])
+def test_a_file_that_is_no_calibration_is_refused_naming_it_what_is_wrong_and_what_to_pass(tmp_path, content, what):
+    from control.agents import AgentConfigError
+
+    bad = tmp_path / "notes.json"
+    bad.write_text(content)
+    with pytest.raises(AgentConfigError) as e:
+        sim_detector_params(str(bad), tmp_path)
+    line = str(e.value)
+    assert "\n" not in line and str(bad) in line and what in line, line
+    assert "calibration.json written by `make detector`" in line and "paper|calibrated|auto" in line
+
+
+def test_a_folder_given_as_the_calibration_is_refused_in_one_line(tmp_path):
+    from control.agents import AgentConfigError
+
+    with pytest.raises(AgentConfigError, match="not a readable file"):
+        sim_detector_params(str(tmp_path), tmp_path)
