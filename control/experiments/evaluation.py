@@ -31,6 +31,7 @@ from control.experiments.curriculum import load_policy
 from control.experiments.eye import eye_by_scenes, eye_markdown, eye_rows
 from control.experiments.runs import last_stage_checkpoint, recorded_sim_detector, run_name, split_run_name
 from control.experiments.variants import VARIANTS
+from control.scenes import EVAL_SETS, VALIDATION, check_scenes
 from data.io import replace_atomically, repo_relative, run_info, write_json, write_text
 from perception.detector import Detection, Frame, SimulatedDetector, SimulatedDetectorParams
 from perception.devices import resolve_device
@@ -62,8 +63,9 @@ class EvalConfig:
     episodes: int = 100
     """Deterministic episodes per policy and detector (paper: 100)."""
     eval_seed: int = 20_000
-    """Episode i uses scene seed eval_seed + i: every policy and detector sees the same scenes (disjoint
-    from the training runs' per-epoch evaluation seeds, 10,000 + i)."""
+    """Episode i uses scene seed eval_seed + i: every policy and detector sees the same scenes. 20,000: the
+    validation scenes (studies compare settings there); 50,000: the test scenes, which nothing is tuned on
+    (control/scenes.py; a range that leaves its set is refused)."""
     score_threshold: float | None = None
     """Real detector's threshold; None: the one `make detector` evaluated and calibrated at."""
     videos: int = 1
@@ -76,6 +78,9 @@ class EvalConfig:
             raise ValueError("episodes must be >= 1")
         if self.videos < 0 or self.video_scale < 1:
             raise ValueError("videos must be >= 0 and video_scale >= 1")
+        sets = [r for r in EVAL_SETS.values() if self.eval_seed in r]
+        check_scenes(self.eval_seed, self.episodes, sets[0] if sets else VALIDATION,
+                     "eval.eval_seed / eval.episodes (validation 20,000 + i, test 50,000 + i)")
 
 
 #: smoke: a handful of episodes for CI; cpu and paper: the paper's 100.

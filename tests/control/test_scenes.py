@@ -45,3 +45,10 @@ def test_a_curve_that_would_play_validation_scenes_is_refused():
         LoopConfig(eval_seed=19_950, eval_episodes=100)
     with pytest.raises(ValueError, match="test scenes"):
         scenes.check_scenes(999_990, 20, scenes.TEST, "eval")
+
+
+def test_an_evaluation_plays_validation_or_test_scenes_only():
+    EvalConfig(eval_seed=50_000, episodes=300)  # the test scenes
+    for bad in (dict(eval_seed=10_000), dict(eval_seed=49_950, episodes=100), dict(eval_seed=5)):
+        with pytest.raises(ValueError, match="validation 20,000"):
+            EvalConfig(**bad)

@@ -43,9 +43,9 @@ def test_the_evaluation_runs_with_the_configuration_its_settings_and_flags_give(
     monkeypatch.setattr(eval_real_detector, "evaluate_runs", lambda preset, root, v, s, cfg, **k: seen.update(cfg=cfg))
     monkeypatch.setattr(eval_real_detector, "report", lambda out_root: "")
     argv = ["--preset", "smoke", "--out", str(tmp_path), "--videos", "0", "--set", "eval.episodes=7",
-            "--set", "eval.eval_seed=5"]
+            "--set", "eval.eval_seed=50000"]
     assert eval_real_detector.main(argv) == 0
-    assert (seen["cfg"].episodes, seen["cfg"].videos, seen["cfg"].eval_seed) == (7, 0, 5)
+    assert (seen["cfg"].episodes, seen["cfg"].videos, seen["cfg"].eval_seed) == (7, 0, 50_000)
 
 
 @pytest.mark.parametrize("main, argv, other", [
