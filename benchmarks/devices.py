@@ -42,8 +42,12 @@ def rl_update_s(preset: str, device: torch.device, updates: int) -> float:
     p = PRESET_CONFIGS[preset]
     agent = DDPGAgent(replace(p.agent, architecture="cam-active-abstr"), p.ddpg, 7, 2, 4, ObservationLayout(),
                       (64, 64, 3), seed=0, privileged_layout=PRIV_LAYOUT, privileged_dim=20, device=device)
-    b = batch(p.ddpg.batch_size, np.random.default_rng(0))
-    for _ in range(3):
+    return _update_s(agent, batch(p.ddpg.batch_size, np.random.default_rng(0)), device, updates)
+
+
+def _update_s(agent, b, device: torch.device, updates: int, warmup: int = 3) -> float:
+    """Seconds per update of ``agent`` on batch ``b`` after ``warmup`` untimed ones."""
+    for _ in range(warmup):
         agent.update(b)
     sync(device)
     t = time.perf_counter()
@@ -67,14 +71,7 @@ def rl_update_precision_s(device: torch.device, updates: int) -> dict[str, float
     out = {prec: float("inf") for prec in agents}
     for _ in range(2):
         for prec, agent in agents.items():
-            for _ in range(2):
-                agent.update(b)
-            sync(device)
-            t = time.perf_counter()
-            for _ in range(updates):
-                agent.update(b)
-            sync(device)
-            out[prec] = min(out[prec], (time.perf_counter() - t) / updates)
+            out[prec] = min(out[prec], _update_s(agent, b, device, updates, warmup=2))
     return out
 
 

@@ -4,21 +4,13 @@ envs, sim, the camera vocabulary) never import it, and its __init__ maps every m
 import ast
 from pathlib import Path
 
+from tests.import_cycles import assert_no_import_cycle, control_imports
+
 REPO = Path(__file__).resolve().parents[3]
 PACKAGE = REPO / "control" / "experiments"
 
 
-def _imports(path: Path) -> set[str]:
-    """The project modules ``path`` imports, at module level or inside functions (``from pkg import name``
-    counts as pkg.name too)."""
-    found = set()
-    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
-        if isinstance(node, ast.Import):
-            found.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            found.add(node.module)
-            found.update(f"{node.module}.{a.name}" for a in node.names)
-    return {m for m in found if m.startswith("control")}
+_imports = control_imports
 
 
 def _modules() -> set[str]:
@@ -26,24 +18,7 @@ def _modules() -> set[str]:
 
 
 def test_the_experiments_modules_import_no_cycle():
-    names = _modules()
-    graph = {n: {m.split(".")[2] for m in _imports(PACKAGE / f"{n}.py")
-                 if m.startswith("control.experiments.") and m.split(".")[2] in names} - {n} for n in names}
-    done, stack = set(), []
-
-    def visit(n):
-        if n in stack:
-            raise AssertionError(f"import cycle in control.experiments: {' -> '.join(stack[stack.index(n):] + [n])}")
-        if n in done:
-            return
-        stack.append(n)
-        for m in sorted(graph[n]):
-            visit(m)
-        stack.pop()
-        done.add(n)
-
-    for n in sorted(names):
-        visit(n)
+    assert_no_import_cycle(PACKAGE, "control.experiments")
 
 
 def test_the_layers_below_never_import_the_experiments():
