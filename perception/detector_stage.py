@@ -54,7 +54,7 @@ class DetectorPreset:
 
 
 #: one small object per image: few ROIs, and a 64-wide FPN (the FPN and RPN convs at torchvision's 256 cost
-#: more than the ResNet-18 under them at 128 px; README, "Detector, cpu preset": 64 wide trains 2.8x faster and
+#: more than the ResNet-18 under them at 128 px; docs/experiments.md, "Detector, cpu preset": 64 wide trains 2.8x faster and
 #: localises as well)
 LEAN = dict(box_batch_size_per_image=32, rpn_post_nms_top_n_train=100, fpn_channels=64)
 DETECTOR_PRESETS = {
@@ -64,7 +64,7 @@ DETECTOR_PRESETS = {
         score_threshold=0.5, dataset_preset="smoke"),
     # ResNet-18 FPN from scratch at 2x (128 px), a narrow FPN and box head, AdamW + cosine, 3 epochs (1,500
     # iterations; 0.8 s each on 2 cores): 2 epochs cost the policies in the loop 2.2 points of success with the
-    # 256-wide FPN (README, "Detector, cpu preset").
+    # 256-wide FPN (docs/experiments.md, "Detector, cpu preset").
     "cpu": DetectorPreset(
         DetectorModelConfig(backbone="resnet18", input_scale=2, box_head_dim=256, **LEAN),
         TrainConfig(epochs=3, batch_size=16, lr=1e-3, warmup_iters=200),
@@ -113,7 +113,7 @@ def with_init_weights(base: DetectorPreset, *, weights: Path | None = None, torc
     if pretrained != model_cfg.pretrained:
         if not pretrained and warn:
             warn(f"the preset's init is a COCO-pretrained {model_cfg.backbone} FPN; without --weights it trains "
-                 "from scratch (see README, 'Detector weights')")
+                 "from scratch (see docs/usage.md, 'Detector weights')")
         model_cfg = replace(model_cfg, pretrained=pretrained)
         if not pretrained:
             train_cfg = replace(train_cfg, heads_only_epochs=0)

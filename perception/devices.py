@@ -85,7 +85,7 @@ def keep_freed_host_memory() -> bool:
     tests/perception/test_devices.py).
     Here: blocks up to 32 MiB come from the heap and freed memory stays in it. Side by side
     (benchmarks/allocator.py) an RL update and a detector training step of the cpu preset run faster
-    (README, "Measured here"); acting and detector inference, which allocate little, do not (they do
+    (docs/experiments.md, "Measured on 2 cores"); acting and detector inference, which allocate little, do not (they do
     not call it). The process keeps its peak memory. The same numbers come out: only where the memory
     comes from changes.
 

@@ -75,7 +75,7 @@ class DetectorModelConfig:
     fpn_channels: int = 256
     """Channels of every FPN map, and so of the RPN head's conv and the ROI features the box head reads.
     256 is torchvision's (needed to reuse pretrained FPN, RPN and box heads). At 128 px the FPN and RPN
-    convs at 256 channels cost more than the ResNet-18 under them (README, "Detector, cpu preset")."""
+    convs at 256 channels cost more than the ResNet-18 under them (docs/experiments.md, "Detector, cpu preset")."""
 
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONES:
@@ -150,7 +150,7 @@ def build_model(cfg: DetectorModelConfig) -> FasterRCNN:
     model.roi_heads.box_roi_pool = FastGradMultiScaleRoIAlign(
         pool.featmap_names, pool.output_size, pool.sampling_ratio,
         canonical_scale=pool.canonical_scale, canonical_level=pool.canonical_level)
-    # channels-last convolutions: a training step x1.05-1.06 and batch-32 inference ~x1.1 faster on CPU (README,
+    # channels-last convolutions: a training step x1.05-1.06 and batch-32 inference ~x1.1 faster on CPU (docs/experiments.md,
     # "Detector, cpu preset"); loading a state dict keeps the layout, and the weights are the same numbers
     return model.to(memory_format=torch.channels_last)
 

@@ -1,2 +1,3 @@
-"""One module per stage a user runs (scene demo, dataset, detector, rl, evaluation): the only
-code that parses argv, seeds global RNGs or creates directories."""
+"""One module per command a user runs (a make target: dataset, detector, rl, evaluation, paper, pipeline, docs, ...):
+the wiring that parses argv, resolves paths and prints, calling the library (control, perception, data); the
+library never imports a pipeline."""

@@ -28,7 +28,6 @@
                 `make show-preset`
     docs        the generated pages (docs/results.md, docs/benchmarks.md, the README's result tables) from the
                 files under results/ (`make docs`)
-    docs        the generated pages (docs/results.md, docs/benchmarks.md, README's tables) from results/
 
 Imports go one way, no cycle: presets and runs build on variants; curriculum on those three; evaluation on
 curriculum; claims, figures and compare on evaluation; export on grid; paper on all of them; registry on presets

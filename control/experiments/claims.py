@@ -20,7 +20,7 @@ difference held (`control.experiments.stats.seeds_needed`). With ``margin`` the 
   when it lies above 0, inconclusive otherwise.
 
 `judge_claims` reads a preset's artifacts folder (its runs under rl/, their real-detector evaluations under eval/
-or, with ``eval_root``, those of another detector elsewhere); `claims_markdown` is the README's table.
+or, with ``eval_root``, those of another detector elsewhere); `claims_markdown` is the claims table (claims.md, README).
 """
 
 from __future__ import annotations

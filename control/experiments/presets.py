@@ -40,7 +40,7 @@ class RLPreset:
 ORIGINAL_DDPG = DDPGConfig()  # lr 1e-3, batch 128, gamma 0.98, tau 0.05, action L2 1, eps 0.2, noise 0.01
 TUNED_DDPG = DDPGConfig(random_eps=0.3, noise_std=0.2)
 #: The image agents' learner at the cpu preset: a privileged critic (no CNN in it), 256 wide, batch 256,
-#: the hand exploring with N(0, 0.2), the camera with the original's N(0, 0.01) (README, "the learner").
+#: the hand exploring with N(0, 0.2), the camera with the original's N(0, 0.01) (docs/experiments.md, "The learner on the first curriculum stage").
 CPU_AGENT = AgentConfig(critic="privileged", hidden=256)
 CPU_DDPG = replace(TUNED_DDPG, batch_size=256, camera_noise_std=0.01)
 STATE_AGENT = AgentConfig(architecture="state", hidden=256, n_layers=3)
@@ -55,9 +55,9 @@ PRESET_CONFIGS = {
                               vectorization="sync", eval_episodes=2),
         finetune_epochs=1, sim_detector="auto",
     ),
-    # The best this 2-core machine does (see README for what it reaches).
+    # The best this 2-core machine does (docs/results.md has what it reaches).
     "cpu": RLPreset(
-        # compile_updates: the same updates ~1.3x faster on 2 cores (README, "the learner"); smoke stays eager
+        # compile_updates: the same updates ~1.3x faster on 2 cores (docs/experiments.md, "Measured on 2 cores"); smoke stays eager
         agent=CPU_AGENT, ddpg=replace(CPU_DDPG, compile_updates=True), her=HERConfig(strategy="future", k=4, capacity_transitions=100_000),
         loop=LoopConfig(epochs=12, cycles_per_epoch=10, episodes_per_cycle=20, updates_per_cycle=40, n_envs=2,
                         eval_episodes=100),
@@ -65,13 +65,13 @@ PRESET_CONFIGS = {
         state_loop=LoopConfig(epochs=40, cycles_per_epoch=10, episodes_per_cycle=10, updates_per_cycle=40, n_envs=2,
                               eval_episodes=20),
         # 12 epochs (~48k env steps) for the first stage, 5 for each later one, 10 for the distractor stage
-        # (its curves still rose after 5: README). The first stage updates twice as often per env step (80
+        # (its curves still rose after 5: docs/experiments.md). The first stage updates twice as often per env step (80
         # per cycle, the state learner's 0.2 updates per step: >= 0.9 at 32-33k env steps instead of 0.59-0.76
-        # after 45k; README, "the learner"); later stages start from its weights and keep 40.
+        # after 45k; docs/experiments.md, "The learner on the first curriculum stage"); later stages start from its weights and keep 40.
         finetune_epochs=5,
         stage_loop={"static-nodistr": {"updates_per_cycle": 80}, "distractors": {"epochs": 10}},
-        # the occlusion-calibrated simulated detector of `make detector` where it exists (README, "training
-        # with the calibrated simulated detector"); a run that has trained keeps the one it began with
+        # the occlusion-calibrated simulated detector of `make detector` where it exists (docs/experiments.md,
+        # "Training with the calibrated simulated detector"); a run that has trained keeps the one it began with
         sim_detector="auto",
     ),
     # The original: epoch = 20 cycles x (800 env steps + 40 gradient steps), HER 'final' k = 1.

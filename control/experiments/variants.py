@@ -42,7 +42,8 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     "cam-active-full": ("cam-active-full", _chain(True)),
     "cam-random": ("cam-random", _chain(False)),
     "cam-active-abstr-vis": ("cam-active-abstr", _chain(True, {"visibility_reward": 0.25})),
-    # ours: pretraining with a randomly moving camera instead of a still one (see README, camera switch)
+    # ours: pretraining with a randomly moving camera instead of a still one
+    # (docs/experiments.md, "The camera switch of the 40-updates runs")
     "cam-active-abstr-randpre": ("cam-active-abstr", (
         Stage("random-nodistr", "control.envs:OccludedPush-v0", camera_override=CameraPolicy.RANDOM),
         Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True),
