@@ -182,7 +182,7 @@ class DDPGConfig:
             raise AgentConfigError("batch_size must be >= 1")
         if not 0 <= self.random_eps <= 1 or self.noise_std < 0 or (self.camera_noise_std or 0) < 0:
             raise AgentConfigError("random_eps must be in [0, 1] and noise_std >= 0")
-        if self.precision not in ("auto", "fp32", "bf16"):
+        if self.precision not in ("auto", "fp32", "bf16"):  # perception.devices.PRECISION_CHOICES (no torch here)
             raise AgentConfigError(f"ddpg.precision must be 'auto', 'fp32' or 'bf16', got {self.precision!r}")
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from control.experiments.evaluation import tabled_evaluations
-from control.experiments.stats import MAX_SEEDS, scene_matrix, seeds_needed, two_level_test
+from control.experiments.stats import MAX_SEEDS, satterthwaite, scene_matrix, seeds_needed, two_level_test
 from control.experiments.runs import run_name, stage_dir
 from control.experiments.variants import VARIANTS
 
@@ -80,7 +80,7 @@ def welch(a: np.ndarray, b: np.ndarray, n_a: int, n_b: int, level: float = 0.95)
     binom = (pa * (1 - pa) / n_a + pb * (1 - pb) / n_b)
     if va + vb >= binom and va + vb > 0:
         se = math.sqrt(va + vb)
-        df = (va + vb) ** 2 / ((va ** 2 / (len(a) - 1) if va else 0) + (vb ** 2 / (len(b) - 1) if vb else 0))
+        df = satterthwaite([(va, len(a) - 1), (vb, len(b) - 1)])
     else:  # seeds agree more than their episodes allow: the episodes' sampling error, normal approximation
         se, df = math.sqrt(binom), math.inf
     if se == 0:  # every episode of both runs the same outcome

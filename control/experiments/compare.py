@@ -28,10 +28,7 @@ import numpy as np
 
 from control.experiments.claims import welch
 from control.experiments.evaluation import PAPER_TABLE1
-
-
-class PairingError(ValueError):
-    """Two evaluations that cannot be compared episode by episode: not the same scenes."""
+from control.experiments.stats import PairingError, episodes_by_scene
 
 
 def paired_bootstrap(diffs, resamples: int = 10_000, level: float = 0.95, seed: int = 0) -> tuple[float, float]:
@@ -49,17 +46,6 @@ def paired_bootstrap(diffs, resamples: int = 10_000, level: float = 0.95, seed: 
         means[start:start + rows] = d[rng.integers(0, len(d), (rows, len(d)))].mean(axis=1)
     tail = (100 - 100 * level) / 2
     return float(np.percentile(means, tail)), float(np.percentile(means, 100 - tail))
-
-
-def episodes_by_scene(episodes: list[dict], what: str = "an evaluation") -> dict[int, dict]:
-    """Scene seed -> episode record; a scene evaluated twice is refused."""
-    out: dict[int, dict] = {}
-    for e in episodes:
-        scene = int(e["seed"])
-        if scene in out:
-            raise PairingError(f"{what} holds scene {scene} twice")
-        out[scene] = e
-    return out
 
 
 def paired_outcomes(base: list[dict], other: list[dict], what: str = "the two evaluations") -> tuple[np.ndarray, np.ndarray]:

@@ -135,10 +135,9 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
         episodes = [e for e in episodes if "camera_displacement_m" in e]
         if not episodes:
             continue
-        occ = 1 - np.array([e["start_visible_fraction"] for e in episodes])
         moved = 100 * np.array([e["camera_displacement_m"] for e in episodes])
         success = np.array([e["success"] for e in episodes], float)
-        which = np.clip(np.digitize(occ, EYE_BINS[1:-1], right=True), 0, len(EYE_BINS) - 2)
+        which = _occlusion_bins(episodes)
         for b in range(len(EYE_BINS) - 1):
             m = which == b
             if m.any():
@@ -181,15 +180,20 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
     return rows
 
 
+def _occlusion_bins(episodes: list[dict]) -> np.ndarray:
+    """Each episode's bin of EYE_BINS by the cube's occlusion at its start (1 - visible fraction)."""
+    occ = 1 - np.array([e["start_visible_fraction"] for e in episodes])
+    return np.clip(np.digitize(occ, EYE_BINS[1:-1], right=True), 0, len(EYE_BINS) - 2)
+
+
 def _detected_by_occlusion(ax, per_run: dict[str, list[dict]]) -> None:
     """The fraction of steps with the cube detected against the start's occlusion, per run."""
     for run, episodes in per_run.items():
         episodes = [e for e in episodes if "start_visible_fraction" in e and "detection_rate" in e]
         if not episodes:
             continue
-        occ = 1 - np.array([e["start_visible_fraction"] for e in episodes])
         det = np.array([e["detection_rate"] for e in episodes])
-        which = np.clip(np.digitize(occ, EYE_BINS[1:-1], right=True), 0, len(EYE_BINS) - 2)
+        which = _occlusion_bins(episodes)
         x = [(EYE_BINS[b] + EYE_BINS[b + 1]) / 2 for b in range(len(EYE_BINS) - 1) if (which == b).any()]
         y = [det[which == b].mean() for b in range(len(EYE_BINS) - 1) if (which == b).any()]
         ax.plot(x, y, "o-", label=run)

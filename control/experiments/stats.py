@@ -46,7 +46,7 @@ def _residual_var(x: np.ndarray) -> float:
     return float((r ** 2).sum() / ((n - 1) * max(J - 1, 1)))
 
 
-def _satterthwaite(parts: list[tuple[float, float]]) -> float:
+def satterthwaite(parts: list[tuple[float, float]]) -> float:
     """Degrees of freedom of a sum of variance estimates (value, its degrees of freedom)."""
     total = sum(v for v, _ in parts)
     denom = sum(v ** 2 / d for v, d in parts if v > 0 and d > 0)
@@ -81,7 +81,7 @@ def two_level_test(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> dict:
     scene = max(float(d.var(ddof=1)) - ra / na - rb / nb, 0.0) / J
     seeds_part = va / na + vb / nb
     se = math.sqrt(seeds_part + scene)
-    df = _satterthwaite([(va / na, na - 1), (vb / nb, nb - 1), (scene, J - 1)])
+    df = satterthwaite([(va / na, na - 1), (vb / nb, nb - 1), (scene, J - 1)])
     parts = {"se_seeds": math.sqrt(seeds_part), "se_scenes": math.sqrt(scene), "var_seed_a": va, "var_seed_b": vb}
     if se == 0:
         return {"diff": diff, "ci": [diff, diff], "p_greater": 0.0 if diff > 0 else 1.0, "se": 0.0, "df": None, **parts}
@@ -101,23 +101,35 @@ def seeds_needed(test: dict, threshold: float = 0.0, level: float = 0.95) -> int
     va, vb, scene = test["var_seed_a"], test["var_seed_b"], test["se_scenes"] ** 2
     for n in range(2, MAX_SEEDS + 1):
         se = math.sqrt((va + vb) / n + scene)
-        df = _satterthwaite([(va / n, n - 1), (vb / n, n - 1), (scene, math.inf)])
+        df = satterthwaite([(va / n, n - 1), (vb / n, n - 1), (scene, math.inf)])
         q = stats.t.ppf(0.5 + level / 2, df) if math.isfinite(df) else stats.norm.ppf(0.5 + level / 2)
         if q * se < gap:
             return n
     return None
 
 
+class PairingError(ValueError):
+    """Evaluations that cannot be compared episode by episode: not the same scenes."""
+
+
+def episodes_by_scene(episodes: list[dict], what: str = "an evaluation") -> dict[int, dict]:
+    """Scene seed -> episode record; a scene evaluated twice is refused."""
+    out: dict[int, dict] = {}
+    for e in episodes:
+        scene = int(e["seed"])
+        if scene in out:
+            raise PairingError(f"{what} holds scene {scene} twice")
+        out[scene] = e
+    return out
+
+
 def scene_matrix(records: list[dict], mode: str = "real") -> tuple[np.ndarray, list[int]]:
     """The (seeds, scenes) success matrix of one run's evaluations (eval.json records, one per seed), columns
-    ordered by scene seed; every seed must have played the same scenes."""
-    by_seed = []
-    for r in records:
-        episodes = r["results"][mode]["episodes"]
-        by_seed.append({int(e["seed"]): float(e["success"]) for e in episodes})
+    ordered by scene seed; every seed must have played the same scenes (PairingError otherwise)."""
+    by_seed = [episodes_by_scene(r["results"][mode]["episodes"]) for r in records]
     scenes = sorted(by_seed[0]) if by_seed else []
     for d in by_seed[1:]:
         if sorted(d) != scenes:
-            raise ValueError("the run's seeds played different scenes; evaluate them on the same scenes "
-                             "(the same --episodes and eval seed)")
-    return np.array([[d[s] for s in scenes] for d in by_seed]), scenes
+            raise PairingError("the run's seeds played different scenes; evaluate them on the same scenes "
+                               "(the same --episodes and eval seed)")
+    return np.array([[float(d[s]["success"]) for s in scenes] for d in by_seed]), scenes
