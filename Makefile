@@ -30,7 +30,7 @@ lock: $(STAMP)
 	mv constraints.txt.new constraints.txt
 	@echo "constraints.txt: $$(grep -vc '^#' constraints.txt) pinned packages; commit it"
 
-## test: the fast test suite (about 3 min on 2 cores)
+## test: the fast test suite (3-9 min on 2 cores)
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
