@@ -24,6 +24,9 @@ class ObservationLayout:
     gripper: tuple[int, int] = (0, 2)
     estimate: tuple[int, int] = (2, 4)
     camera: tuple[int, int] = (4, 6)
+    memory: tuple[int, int] | None = None
+    """The estimate's memory fields (the env's PushEnvConfig.memory: its age), appended to the vector features
+    where present; None: the observation has none (the paper)."""
     gripper_action: tuple[int, int] = (0, 2)
     camera_action: tuple[int, int] = (2, 4)
 
@@ -89,6 +92,14 @@ class AgentConfig:
     """With critic='privileged': weight of an auxiliary loss on the actor's image encoder, a linear head that
     predicts the cube's xy relative to the camera and its visible fraction (simulator truth) from the
     image embedding (0: none)."""
+    skip_idle_encoder: bool = False
+    """Run the actor without its image where the image can change nothing the agent does: an 'abstr' actor
+    (the image feeds its camera head only) in a stage that does not hand it the camera (camera_override
+    static or random), with no auxiliary loss. There the encoder's output reaches no executed action, no
+    TD target and no loss but the unused camera head's action L2, so the updates and acting skip the CNN
+    (the camera head is then held near zero on the trunk alone) and the encoder keeps its weights until the
+    camera is handed over. False: the original, which runs (and L2-shapes) it anyway. The cpu preset's
+    first stage of cam-active-abstr is ~3x cheaper with it (docs/experiments.md, "An idle encoder")."""
     camera_override: CameraPolicy | None = None
     """None: the architecture decides (ArchSpec.camera); CameraPolicy.STATIC ('static'): camera action
     forced to zero (the curriculum's static-camera pretraining of an active agent); RANDOM ('random'):
@@ -125,7 +136,7 @@ class AgentConfig:
 
 
 #: AgentConfig fields that checkpoints written before they existed were trained with.
-LEGACY_AGENT_CONFIG = {"image_merge": "after_first", "weight_init": "torch"}
+LEGACY_AGENT_CONFIG = {"image_merge": "after_first", "weight_init": "torch", "skip_idle_encoder": False}
 
 
 @dataclass(frozen=True)

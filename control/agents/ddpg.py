@@ -186,6 +186,16 @@ class DDPGAgent:
         return torch.as_tensor(image, device=self.device)
 
     @property
+    def encoder_idle(self) -> bool:
+        """The actor runs without its image now (AgentConfig.skip_idle_encoder): an 'abstr' actor whose camera
+        head this stage does not execute (static or random camera) and no auxiliary loss on the encoder."""
+        return (self.cfg.skip_idle_encoder and self.spec.actor == "abstr" and self.aux_head is None
+                and self.camera_policy is not CameraPolicy.ACTIVE)
+
+    def _actor_image(self, image: torch.Tensor | None) -> torch.Tensor | None:
+        return None if self.encoder_idle else image
+
+    @property
     def camera_policy(self) -> CameraPolicy:
         """Who moves the camera: the config's override, else the architecture's."""
         return self.spec.camera if self.cfg.camera_override is None else self.cfg.camera_override
@@ -235,7 +245,7 @@ class DDPGAgent:
         acting_mode = self.cfg.batch_norm == "always_batch"
         if self.actor.training != acting_mode:  # Module.train walks every submodule: only when it changes
             self.actor.train(acting_mode)
-        grip, cam = self.actor(self._vec(obs, goal), self._image(image))
+        grip, cam = self.actor(self._vec(obs, goal), None if self.encoder_idle else self._image(image))
         a = self._assemble(grip, cam, self._random_camera(len(obs), rng)).cpu().numpy().astype(np.float64)
         if explore:
             a = np.clip(a + self._noise_scale(a.shape[1]) * rng.normal(size=a.shape), -1, 1)
@@ -253,8 +263,10 @@ class DDPGAgent:
         """The actor's and the critic's (normalised) inputs at t and t + 1."""
         vec, next_vec = self._vec(batch.obs, batch.goal), self._vec(batch.next_obs, batch.goal)
         img, next_img = self._image(batch.image), self._image(batch.next_image)
-        if self.critic_normalizer is None:
-            return vec, next_vec, img, next_img, vec, next_vec, img, next_img
+        if self.critic_normalizer is None:  # a symmetric critic sees the images whatever the actor does
+            return (vec, next_vec, self._actor_image(img), self._actor_image(next_img),
+                    vec, next_vec, img, next_img)
+        img, next_img = self._actor_image(img), self._actor_image(next_img)
         if batch.privileged is None:
             raise AgentConfigError("the privileged critic needs the replay's privileged states "
                                    "(EpisodeReplay(..., privileged_dim=...))")
@@ -292,11 +304,14 @@ class DDPGAgent:
             raise AgentConfigError(f"this agent was loaded from a policy that {ACTOR_ONLY_MESSAGE}")
         d = self.ddpg
         vec, next_vec, img, next_img, c_vec, c_next_vec, c_img, c_next_img = self._inputs(batch)
-        if self.cfg.augment_shift_px and img is not None:
+        if self.cfg.augment_shift_px and (img is not None or c_img is not None):
             pad = self.cfg.augment_shift_px
-            img, next_img = random_shift(img, pad), random_shift(next_img, pad)
-            if c_img is not None:  # a symmetric critic sees the same shifted images
-                c_img, c_next_img = img, next_img
+            if c_img is not None:  # a symmetric critic sees the actor's shifted images (when the actor reads them)
+                c_img, c_next_img = random_shift(c_img, pad), random_shift(c_next_img, pad)
+                if img is not None:
+                    img, next_img = c_img, c_next_img
+            else:
+                img, next_img = random_shift(img, pad), random_shift(next_img, pad)
         action = self._tensor(batch.action)
         y = self._td_target(next_vec, next_img, c_next_vec, c_next_img, self._tensor(batch.reward),
                             self._tensor(batch.terminal), self._discount(batch))

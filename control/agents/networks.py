@@ -5,7 +5,8 @@ an image encoder and heads, so that a new architecture is one entry in ``ARCHITE
 Vector features are computed from (observation, goal) inside the agent, never stored baked in,
 so HER relabelling is correct by construction (docs/design.md):
   object-centric (paper Eq. oc): [h - ô, g - ô, camera xy];  absolute (Eq. fc): [h, ô, g, camera xy];
-  no-estimate (cam-static-image): [h, g, camera xy];  plain: [observation, g] (any goal env).
+  no-estimate (cam-static-image): [h, g, camera xy];  plain: [observation, g] (any goal env);
+  + the estimate's age where the env remembers it (PushEnvConfig.memory, ObservationLayout.memory).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ def vector_features(kind: str, obs: torch.Tensor, goal: torch.Tensor, layout: Ob
     h = obs[..., layout.gripper[0] : layout.gripper[1]]
     o = obs[..., layout.estimate[0] : layout.estimate[1]]
     c = [obs[..., layout.camera[0] : layout.camera[1]]] if camera else []
+    if layout.memory is not None:  # the estimate's age (PushEnvConfig.memory)
+        c.append(obs[..., layout.memory[0] : layout.memory[1]])
     if kind == "object_centric":
         return torch.cat([h - o, goal - o, *c], dim=-1)
     if kind == "absolute":
@@ -129,7 +132,8 @@ class Actor(nn.Module):
                 embedding: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Pre-tanh outputs: (gripper or whole action, camera or None). ``embedding``: the image's, when the
         caller already ran the encoder (the auxiliary loss reads it too)."""
-        emb = embedding if embedding is not None else (self.encoder(image) if self.encoder is not None else None)
+        emb = embedding if embedding is not None else (
+            self.encoder(image) if self.encoder is not None and image is not None else None)
         x = self.first(vec)
         early = self.merge == "after_first"
         if emb is not None and early and self.spec.actor in ("full", "gripper"):
@@ -142,10 +146,9 @@ class Actor(nn.Module):
         grip = self.gripper_head(x)
         if self.spec.actor == "full":
             return grip, self.camera_head(x)
-        if self.spec.actor == "abstr":
-            if early:
-                return grip, self.camera_head(self.camera_branch(x + emb))
-            return grip, self.camera_head(x + emb)
+        if self.spec.actor == "abstr":  # no image (an idle encoder, AgentConfig.skip_idle_encoder): the trunk alone
+            cam_in = x if emb is None else x + emb
+            return grip, self.camera_head(self.camera_branch(cam_in) if early else cam_in)
         return grip, None
 
 

@@ -63,6 +63,10 @@ class LoopConfig:
     eval_episodes: int = 20
     eval_seed: int = 10_000
     """Evaluation episodes use seeds eval_seed + i every epoch: the same scenes, comparable numbers."""
+    curve_eval_episodes: int | None = None
+    """Episodes of the per-epoch evaluation on every epoch but the stage's last, where it is only the curve: the
+    first ``curve_eval_episodes`` of the eval_episodes scenes (None: all of them). The last epoch, which the
+    stage's record and the first-stage claims read, always evaluates eval_episodes."""
     warmup_episodes: int = 0
     """Uniformly random episodes before the first update."""
     torch_threads: int = 2
@@ -73,6 +77,9 @@ class LoopConfig:
         for name in ("epochs", "cycles_per_epoch", "episodes_per_cycle", "n_envs", "eval_episodes", "torch_threads"):
             if getattr(self, name) < 1:
                 raise AgentConfigError(f"LoopConfig.{name} must be >= 1")
+        if self.curve_eval_episodes is not None and not 1 <= self.curve_eval_episodes <= self.eval_episodes:
+            raise AgentConfigError(f"LoopConfig.curve_eval_episodes must be in [1, eval_episodes={self.eval_episodes}] "
+                                   f"or null, got {self.curve_eval_episodes}")
         if self.vectorization not in ("async", "sync"):
             raise AgentConfigError("vectorization must be 'async' or 'sync'")
         try:
@@ -261,12 +268,12 @@ class Trainer:
                 goals[relabel] = ep.achieved_goal[future[relabel]]
             self.agent.update_normalizers(ep.obs[:n], goals, None if ep.privileged is None else ep.privileged[:n])
 
-    def evaluate(self, collector: Collector) -> dict:
-        """``loop.eval_episodes`` deterministic episodes on the scenes eval_seed + i (the same every epoch).
-        Every episode, training or evaluation, starts from its own seeds, so evaluating changes no
-        training episode (tested)."""
+    def evaluate(self, collector: Collector, episodes: int | None = None) -> dict:
+        """``episodes`` (default ``loop.eval_episodes``) deterministic episodes on the scenes eval_seed + i (the
+        same every epoch). Every episode, training or evaluation, starts from its own seeds, so evaluating
+        changes no training episode (tested)."""
         tasks = [EpisodeTask(self.loop.eval_seed + i, self.loop.eval_seed + i, explore=False)
-                 for i in range(self.loop.eval_episodes)]
+                 for i in range(self.loop.eval_episodes if episodes is None else episodes)]
         return _stats(collector.run(tasks)).summary()
 
     def _collect_tasks(self, n: int) -> list[EpisodeTask]:
@@ -310,7 +317,8 @@ class Trainer:
                     if progress:
                         progress(cycle + 1, loop.cycles_per_epoch, self.epoch)
                 te = time.perf_counter()
-                evaluation = self.evaluate(collector)
+                last = self.epoch + 1 == loop.epochs
+                evaluation = self.evaluate(collector, None if last else loop.curve_eval_episodes)
                 eval_s = time.perf_counter() - te
                 train_stats = _stats(train_results)
                 steps_per_s = (self.env_steps - steps_before) / max(collect_s, 1e-9)
@@ -320,6 +328,7 @@ class Trainer:
                 self.eval_wall_s += eval_s
                 row = {"epoch": self.epoch, "env_steps": self.env_steps, "wall_s": round(self.wall_s, 1),
                        **{f"eval_{k}": round(v, 4) for k, v in evaluation.items()},
+                       "eval_episodes": loop.eval_episodes if last else (loop.curve_eval_episodes or loop.eval_episodes),
                        "train_success_rate": round(float(np.mean(train_stats.success)), 4),
                        "updates": self.agent.updates, "collect_s": round(collect_s, 1), "update_s": round(update_s, 1),
                        "eval_s": round(eval_s, 1), "train_wall_s": round(self.wall_s - self.eval_wall_s, 1),

@@ -7,7 +7,9 @@ or its value: 'static', 'active', 'random'), the detector and every number are k
 
 from gymnasium.envs.registration import register, registry
 
-from control.envs.push_env import CAMERA_MODES, OBSERVATION_FIELDS, OccludedPushEnv, PushEnvConfig, privileged_fields
+from control.envs.push_env import (
+    CAMERA_MODES, MEMORY_CHOICES, OBSERVATION_FIELDS, OccludedPushEnv, PushEnvConfig, observation_fields, privileged_fields,
+)
 
 ENV_IDS = {
     "OccludedPush-v0": dict(with_distractors=False),
@@ -21,4 +23,5 @@ for _id, _kwargs in ENV_IDS.items():
         # The env truncates itself at max_episode_steps (config), so no TimeLimit wrapper.
         register(id=_id, entry_point="control.envs.push_env:OccludedPushEnv", kwargs=_kwargs)
 
-__all__ = ["CAMERA_MODES", "ENV_IDS", "OBSERVATION_FIELDS", "OccludedPushEnv", "PushEnvConfig", "privileged_fields"]
+__all__ = ["CAMERA_MODES", "ENV_IDS", "MEMORY_CHOICES", "OBSERVATION_FIELDS", "OccludedPushEnv", "PushEnvConfig",
+           "observation_fields", "privileged_fields"]

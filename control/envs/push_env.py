@@ -24,8 +24,16 @@ from perception.detector import Detection, Detector, Frame, SimulatedDetector
 #: The camera modes' values (control.camera.CameraPolicy): ('static', 'active', 'random').
 CAMERA_MODES = CAMERA_POLICIES
 
-#: Layout of the ``observation`` vector.
+#: Layout of the ``observation`` vector (PushEnvConfig.memory 'age' or 'filter' appends MEMORY_FIELDS).
 OBSERVATION_FIELDS = ("gripper_x", "gripper_y", "cube_est_x", "cube_est_y", "camera_x", "camera_y", "detected")
+MEMORY_FIELDS = ("estimate_age",)
+#: PushEnvConfig.memory's choices.
+MEMORY_CHOICES = ("none", "age", "filter")
+
+
+def observation_fields(memory: str = "none") -> tuple[str, ...]:
+    """The ``observation`` vector's fields for PushEnvConfig.memory."""
+    return OBSERVATION_FIELDS + (MEMORY_FIELDS if memory != "none" else ())
 
 
 def privileged_fields(n_distractor_slots: int) -> tuple[str, ...]:
@@ -53,6 +61,16 @@ class PushEnvConfig:
     """control.camera.CameraPolicy, or its value: STATIC ('static'): camera action ignored (zero);
     ACTIVE ('active'): executed as given; RANDOM ('random'): the executed camera action is uniform in
     [-1, 1]^2 whatever the agent outputs. Stored as the enum (a str: JSON writes 'active')."""
+    memory: str = "none"
+    """What the observation keeps of the cube between detections. 'none' (the paper): the last detected estimate
+    ô, held unchanged while the cube is missed, and no word of how old it is. 'age': the same ô, and its age
+    appended as the field 'estimate_age' (steps since the detection that set it / max_episode_steps; 1 before the
+    first). 'filter': the age, and a missed step moves the held ô with the gripper where the gripper pushes into
+    it: an ô closer than memory_contact_m to the gripper is put back at that distance along the line from the
+    gripper (a pushed cube moves ahead of the gripper), so the estimate follows a push it cannot see."""
+    memory_contact_m: float = 0.045
+    """With memory='filter': the distance between the gripper's and the cube's xy at contact (the cube's half
+    size 0.03 m + the closed fingers' ~0.015 m half width)."""
     max_episode_steps: int = 20
     """Time-out: truncation, not termination (bootstrap)."""
     success_radius_m: float = 0.02
@@ -75,6 +93,10 @@ class PushEnvConfig:
                            CameraPolicy.parse(self.camera_mode, name="camera_mode", error=ConfigError))
         if self.max_episode_steps < 1:
             raise ConfigError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
+        if self.memory not in MEMORY_CHOICES:
+            raise ConfigError(f"memory must be one of {MEMORY_CHOICES}, got {self.memory!r}")
+        if not self.memory_contact_m > 0:
+            raise ConfigError(f"memory_contact_m must be > 0, got {self.memory_contact_m}")
         if not self.success_radius_m > 0:
             raise ConfigError(f"success_radius_m must be > 0, got {self.success_radius_m}")
         if not np.isfinite(self.step_reward) or not np.isfinite(self.visibility_reward):
@@ -127,8 +149,11 @@ class OccludedPushEnv(gym.Env):
         self._table_low, self._table_high = self._table_bounds()
         travel = w.camera_max_travel_m
         cam_lo, cam_hi = np.asarray(w.camera_start_xy) - travel, np.asarray(w.camera_start_xy) + travel
-        obs_low = np.array([*w.workspace_low, *self._table_low, *cam_lo, 0.0], dtype=np.float32)
-        obs_high = np.array([*w.workspace_high, *self._table_high, *cam_hi, 1.0], dtype=np.float32)
+        self.observation_fields = observation_fields(self.config.memory)
+        memory = [0.0] * (len(self.observation_fields) - len(OBSERVATION_FIELDS))
+        obs_low = np.array([*w.workspace_low, *self._table_low, *cam_lo, 0.0, *memory], dtype=np.float32)
+        obs_high = np.array([*w.workspace_high, *self._table_high, *cam_hi, 1.0, *[1.0 for _ in memory]],
+                            dtype=np.float32)
         # The cube can be pushed off the table edge; 0.5 m around the table bounds where it can land.
         goal_low, goal_high = (self._table_low - 0.5).astype(np.float32), (self._table_high + 0.5).astype(np.float32)
         obs_spaces = {
@@ -147,6 +172,7 @@ class OccludedPushEnv(gym.Env):
         self._steps = 0
         self._estimate: np.ndarray | None = None
         self._since_detection = self.config.max_episode_steps
+        self._last_gripper = np.zeros(2)
         self._last_info: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ gymnasium API
@@ -160,6 +186,7 @@ class OccludedPushEnv(gym.Env):
         self._steps = 0
         self._estimate = None
         self._since_detection = self.config.max_episode_steps
+        self._last_gripper = self.world.gripper_xy.copy()
         obs, info = self._observe(np.zeros(2))
         return obs, info
 
@@ -243,12 +270,19 @@ class OccludedPushEnv(gym.Env):
                 self._estimate = np.clip(point[:2], self._table_low, self._table_high)
                 detected = True
         gripper = world.gripper_xy
+        T = cfg.max_episode_steps
+        if cfg.memory == "filter" and not detected and self._since_detection < T:
+            self._estimate = self._pushed(self._estimate, gripper)
         if self._estimate is None:  # nothing detected yet this episode: the gripper xy (docs/spec.md)
             self._estimate = gripper.copy()
+        self._since_detection = 0 if detected else min(self._since_detection + 1, T)
+        self._last_gripper = gripper.copy()
         cube = world.cube_xy
         goal = np.asarray(world.scene.goal_xy)
+        memory = [self._since_detection / T] if cfg.memory != "none" else []
         obs = {
-            "observation": np.array([*gripper, *self._estimate, *world.camera_xy, float(detected)], dtype=np.float32),
+            "observation": np.array([*gripper, *self._estimate, *world.camera_xy, float(detected), *memory],
+                                    dtype=np.float32),
             "image": image,
             "achieved_goal": cube.astype(np.float32),
             "desired_goal": goal.astype(np.float32),
@@ -256,8 +290,6 @@ class OccludedPushEnv(gym.Env):
         if cfg.state_only:
             del obs["image"]
         if cfg.privileged_state:
-            T = cfg.max_episode_steps
-            self._since_detection = 0 if detected else min(self._since_detection + 1, T)
             scene = world.scene
             slots = [v for present, xy in zip(scene.distractor_present, scene.distractor_xy)
                      for v in ((1.0, *xy) if present else (0.0, 0.0, 0.0))]
@@ -273,6 +305,22 @@ class OccludedPushEnv(gym.Env):
             "detection_score": float(det.score),
         }
         return obs, info
+
+
+    def _pushed(self, estimate: np.ndarray, gripper: np.ndarray) -> np.ndarray:
+        """memory='filter': a held estimate closer than memory_contact_m to the gripper, put back at that distance
+        on the line from the gripper through it (along the gripper's last move where the two coincide)."""
+        r = self.config.memory_contact_m
+        off = estimate - gripper
+        d = float(np.linalg.norm(off))
+        if d >= r:
+            return estimate
+        if d < 1e-9:
+            off = gripper - self._last_gripper
+            d = float(np.linalg.norm(off))
+            if d < 1e-9:
+                return estimate
+        return gripper + off / d * r
 
 
 def _info_field(info, key: str, shape: tuple) -> np.ndarray:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import functools
 import json
+import os
 from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Sequence
@@ -30,10 +31,11 @@ from perception.detector import SimulatedDetector, SimulatedDetectorParams
 def layout_of(env) -> ObservationLayout:
     from control.envs import OBSERVATION_FIELDS
 
-    f = list(OBSERVATION_FIELDS)
+    f = list(getattr(env.unwrapped, "observation_fields", OBSERVATION_FIELDS))
+    memory = (f.index("estimate_age"), f.index("estimate_age") + 1) if "estimate_age" in f else None
     return ObservationLayout(gripper=(f.index("gripper_x"), f.index("gripper_y") + 1),
                              estimate=(f.index("cube_est_x"), f.index("cube_est_y") + 1),
-                             camera=(f.index("camera_x"), f.index("camera_y") + 1))
+                             camera=(f.index("camera_x"), f.index("camera_y") + 1), memory=memory)
 
 
 def privileged_layout_of(env) -> PrivilegedLayout:
@@ -98,6 +100,19 @@ def load_policy(checkpoint: Path, env, device: str = "cpu") -> tuple[DDPGAgent, 
     except AgentConfigError as e:
         raise AgentConfigError(f"{checkpoint} does not fit this env: {e}") from None
     return agent, {**ck["config"], "epoch": ck["epoch"], "env_steps": ck["env_steps"], "wall_s": ck["wall_s"]}
+
+
+#: The env settings of a policy's stage that shape what it observes, which its evaluation env must share.
+OBSERVATION_ENV_KWARGS = ("memory", "memory_contact_m")
+
+
+def policy_observation_kwargs(checkpoint: Path) -> dict:
+    """The env settings (OBSERVATION_ENV_KWARGS) of the stage that trained ``checkpoint``, for an evaluation env that
+    observes as that stage did (e.g. PushEnvConfig.memory); {} for the paper's observation."""
+    from control.agents.train import load_checkpoint
+
+    env_kwargs = load_checkpoint(checkpoint)["config"].get("stage", {}).get("env_kwargs", {})
+    return {k: env_kwargs[k] for k in OBSERVATION_ENV_KWARGS if k in env_kwargs}
 
 
 def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir: Path, overrides: dict,
@@ -180,6 +195,14 @@ def _restored_summary(run_dir: Path, name: str, variant: str) -> dict:
             **({"trained_by": trained_by} if trained_by != variant else {})}
 
 
+def use_compile_cache(root: Path) -> Path:
+    """torch.compile's (inductor's) cache in ``root``/inductor-cache unless TORCHINDUCTOR_CACHE_DIR names another:
+    the artifacts folder keeps it, so a second run of the preset compiles its updates from it (seconds instead
+    of ~1 min on 2 cores) wherever /tmp is wiped. Returns the folder in use."""
+    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(Path(root).resolve() / "inductor-cache"))
+    return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
+
+
 def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overrides: dict | None = None,
                      settings: Sequence[str] = (), tag: str = "", resume: Path | None = None,
                      stage: str | None = None, init: Path | None = None,
@@ -211,6 +234,7 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
     if variant not in VARIANTS:
         raise ExperimentError(f"unknown variant {variant!r}; choose one of {sorted(VARIANTS)}")
     device = resolve_device(device)  # before any env is made
+    use_compile_cache(root)
     preset_cfg = apply_settings(PRESET_CONFIGS[preset], list(settings))
     own = None if sim_detector else run_sim_detector(root, variant, seed, tag, resume)
     if own is not None:  # no choice made: a run that has trained goes on with its own detector, whatever the default

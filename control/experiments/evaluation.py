@@ -27,8 +27,9 @@ import gymnasium as gym
 import numpy as np
 
 from control.envs import OBSERVATION_FIELDS
-from control.experiments.curriculum import load_policy
+from control.experiments.curriculum import load_policy, policy_observation_kwargs
 from control.experiments.eye import eye_by_scenes, eye_markdown, eye_rows
+from control.experiments.grid import machine
 from control.experiments.runs import last_stage_checkpoint, recorded_sim_detector, run_name, split_run_name
 from control.experiments.variants import VARIANTS
 from control.scenes import EVAL_SETS, VALIDATION, check_scenes
@@ -217,10 +218,10 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
                     progress: Callable | None = None, device: str = "cpu") -> dict:
     """``progress(total, desc, unit=)``: a bar factory (the pipelines pass pipelines.common.progress); None:
     no bar, the per-detector summary line only. ``device``: where the policy acts."""
-    results = {}
+    results, observation = {}, policy_observation_kwargs(checkpoint)
     for mode, det in detectors.items():
         recorder = RecordingDetector(det)
-        env = gym.make(EVAL_ENV_ID, detector=recorder)
+        env = gym.make(EVAL_ENV_ID, detector=recorder, **observation)  # what the policy observed in training
         agent, record = load_policy(checkpoint, env, device=device)
         t0 = time.time()
         episodes = []
@@ -294,6 +295,19 @@ def table_markdown(agg: dict, episodes: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: EvalConfig fields that change what is written beside the numbers (the GIFs), not the numbers.
+PRESENTATION_FIELDS = ("videos", "video_scale")
+
+
+def same_evaluation(a: dict, b: dict) -> bool:
+    """Do two evaluations' ``settings`` give the same numbers: the same detector, threshold, calibration, episodes
+    and scenes, whatever number of videos each wrote (PRESENTATION_FIELDS)."""
+    def numbers(s: dict) -> dict:
+        return {**s, "eval": {k: v for k, v in s.get("eval", {}).items() if k not in PRESENTATION_FIELDS}}
+
+    return numbers(a) == numbers(b)
+
+
 def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int], cfg: EvalConfig, *,
                   detector_path: Path | None = None, out_root: Path | None = None, tag: str = "",
                   log: Callable[[str], None] = print, progress: Callable | None = None, device: str = "auto") -> dict:
@@ -325,15 +339,15 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
             epoch = load_checkpoint(ck)["epoch"]
             if done.exists():
                 prev = json.loads(done.read_text())
-                if prev["settings"] == settings and prev["policy"]["epoch"] == epoch:
+                if same_evaluation(prev["settings"], settings) and prev["policy"]["epoch"] == epoch:
                     log(f"{v} seed {seed}: already evaluated ({done})")
                     continue
             log(f"{v} seed {seed}: {ck} (epoch {epoch}), {cfg.episodes} episodes per detector")
             result = evaluate_policy(ck, detectors, cfg, out, log, progress, device)
             result["policy"]["run"] = name
-            write_json(done, {**result, "settings": settings, **run_info()}, indent=1)
+            write_json(done, {**result, "settings": settings, **run_info(machine=machine())}, indent=1)
     found = _eval_records(out_root)
-    other = [p for p, e in found.items() if e["settings"] != settings]
+    other = [p for p, e in found.items() if not same_evaluation(e["settings"], settings)]
     if other:
         log(f"{len(other)} evaluation(s) made with other settings (detector weights, threshold, calibration or "
             f"episodes) left out of the table: " + ", ".join(str(p.parent.relative_to(out_root)) for p in other)

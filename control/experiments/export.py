@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 from control.experiments.grid import merge_cells
 from control.experiments.runs import (
-    RESTORED_POLICY, ExperimentError, run_name, stage_dir, stage_finished, stage_policy,
+    RESTORED_POLICY, ExperimentError, read_stage_record, recorded_sim_detector, run_name, stage_dir, stage_finished,
+    stage_policy,
 )
 from control.experiments.variants import GRID, VARIANTS, shared_stages
 from data.io import save_torch, write_bytes
@@ -232,14 +233,24 @@ def _put_prefix(src_dirs: list[Path], dirs: list[Path], policy: Path, written: l
     _copy_policy(policy, dirs[len(src_dirs) - 1] / RESTORED_POLICY, written)
 
 
-def borrow_stages(root: Path, variant: str, seed: int, tag: str = "") -> tuple[str, list[str]] | None:
+def borrow_stages(root: Path, variant: str, seed: int, tag: str = "", sim_detector: dict | None = None,
+                  settings: Sequence[str] = ()) -> tuple[str, list[str]] | None:
     """Where another variant has already trained, at this seed, the stages ``variant``'s curriculum begins with
     (`shared_stages`: the same architecture and stages, hence the same run), put them
     under ``variant``'s folders as a restored prefix, as `restore_cell` does: each stage's progress.csv and
     config.json (which names the variant that trained it), and the last one's policy as its RESTORED_POLICY;
     `train_curriculum` then trains only the stages after it. The variant with the most finished shared stages
-    lends them. Nothing is done where ``variant`` has a run of its own under ``root``. Returns (the variant that
-    lent, the stages taken), or None."""
+    lends them. Nothing is done where ``variant`` has a run of its own under ``root``. A lender counts only where its
+    first stage trained with the simulated detector that ``variant`` will train with (``sim_detector``: its record,
+    `sim_detector_params`; None: the paper's p(v)) and with the same ``settings`` (``--set``): otherwise it is
+    another run. Returns (the variant that lent, the stages taken), or None."""
+    want = json.dumps(recorded_sim_detector({"sim_detector": sim_detector})["params"], sort_keys=True)
+
+    def same_run(first_stage: Path) -> bool:
+        record = read_stage_record(first_stage)
+        return (json.dumps(recorded_sim_detector(record)["params"], sort_keys=True) == want
+                and list(record.get("settings", [])) == list(settings))
+
     stages = VARIANTS[variant][1]
     dirs = [stage_dir(root, variant, seed, st.name, tag) for st in stages]
     if _has_run(dirs):
@@ -249,7 +260,7 @@ def borrow_stages(root: Path, variant: str, seed: int, tag: str = "") -> tuple[s
         if n := shared_stages(variant, other):
             other_dirs = [stage_dir(root, other, seed, st.name, tag) for st in stages[:n]]
             done = _finished_prefix(other_dirs)
-            if done and stage_policy(other_dirs[done - 1]).exists():
+            if done and stage_policy(other_dirs[done - 1]).exists() and same_run(other_dirs[0]):
                 lenders.append((done, other, other_dirs))
     if not lenders:
         return None

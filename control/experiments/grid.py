@@ -55,8 +55,10 @@ RETRIABLE = (OSError, EOFError, MemoryError)
 def machine() -> dict:
     """What a cell's minutes were measured on, read where it ran: the CPU model and its cache as Linux's
     /proc/cpuinfo gives them (VMs of one model name differ 2x in speed, their caches tell them apart), the
-    logical CPUs, and the GPU torch sees (None without one)."""
-    info = {"cpu": platform.processor() or platform.machine(), "cache": None, "cpus": os.cpu_count(), "gpu": None}
+    logical CPUs, the vector extensions that change the kernels torch runs (AVX-512, its BF16, AMX; None where
+    unknown), and the GPU torch sees (None without one)."""
+    info = {"cpu": platform.processor() or platform.machine(), "cache": None, "cpus": os.cpu_count(), "gpu": None,
+            "simd": None}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             key, _, value = line.partition(":")
@@ -64,6 +66,9 @@ def machine() -> dict:
                 info["cpu"] = value.strip()
             elif key.strip() == "cache size":
                 info["cache"] = value.strip()
+            elif key.strip() == "flags":
+                flags = set(value.split())
+                info["simd"] = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in flags]
                 break
     except OSError:  # not Linux
         pass

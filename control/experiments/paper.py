@@ -18,8 +18,9 @@ from control.experiments.evaluation import EVAL_PRESETS, EvalConfig, evaluate_ru
 from control.experiments.export import borrow_stages, copy_file, export_cell, restore_export
 from control.experiments.figures import eye_figure, figure2
 from control.experiments.grid import Cell, grid_time_markdown, record_cell, run_cells
+from control.experiments.presets import PRESET_CONFIGS, apply_settings
 from control.experiments.runs import ExperimentError, sim_detector_params
-from control.experiments.variants import EVALUATED, VARIANTS
+from control.experiments.variants import EVALUATED, MEMORY_VARIANTS, VARIANTS
 from data.io import write_bytes, write_json, write_text
 
 
@@ -31,7 +32,10 @@ def train_cell(variant: str, seed: int, *, preset: str, root: Path, tag: str = "
     With ``export``, the cell's small results go there after each stage (`export_cell`), so that a cell
     stopped mid-curriculum keeps its finished stages for `control.experiments.export.restore_cell`."""
     log(f"\n##### rl: {variant}, seed {seed} ({preset})")
-    if lent := borrow_stages(root, variant, seed, tag):
+    # a lender counts only where it trained with the simulated detector and settings this cell trains with
+    choice = sim_detector or apply_settings(PRESET_CONFIGS[preset], list(settings)).sim_detector
+    if lent := borrow_stages(root, variant, seed, tag, sim_detector=sim_detector_params(choice, root)[1],
+                             settings=settings):
         log(f"stages {lent[1]} are {lent[0]}'s of seed {seed} (the same run: "
             f"control.experiments.variants.shared_stages); taken from it, not trained again")
     on_stage = None if export is None else (lambda _: export_cell(root, variant, seed, export, tag, video=False))
@@ -92,7 +96,7 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         run_cells(cells, cell_fn, engine=engine, num_cpus=ray_cpus, cpus_per_cell=cpus_per_cell,
                   gpus_per_cell=1 if device == "cuda" else 0, retries=retries, log=log, on_done=landed)
     if evaluate:
-        in_table = [v for v in variants if v in EVALUATED]
+        in_table = [v for v in variants if v in EVALUATED + MEMORY_VARIANTS]
         log(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")
         ev = root / "eval"
         evaluate_runs(preset, root, in_table, seeds, eval_cfg or EVAL_PRESETS[preset], out_root=ev, tag=tag, log=log,

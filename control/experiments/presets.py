@@ -41,8 +41,10 @@ ORIGINAL_DDPG = DDPGConfig()  # lr 1e-3, batch 128, gamma 0.98, tau 0.05, action
 TUNED_DDPG = DDPGConfig(random_eps=0.3, noise_std=0.2)
 #: The image agents' learner at the cpu preset: a privileged critic (no CNN in it), 256 wide, batch 256,
 #: the hand exploring with N(0, 0.2), the camera with the original's N(0, 0.01) (docs/experiments.md, "The learner on the first curriculum stage").
-CPU_AGENT = AgentConfig(critic="privileged", hidden=256)
-CPU_DDPG = replace(TUNED_DDPG, batch_size=256, camera_noise_std=0.01)
+#: Cheaper cells (docs/experiments.md, "Cheaper cells"): no CNN pass where the actor's image reaches no action
+#: (cam-active-abstr's static stage), the updates in bf16 where the CPU or GPU computes it natively.
+CPU_AGENT = AgentConfig(critic="privileged", hidden=256, skip_idle_encoder=True)
+CPU_DDPG = replace(TUNED_DDPG, batch_size=256, camera_noise_std=0.01, precision="auto")
 STATE_AGENT = AgentConfig(architecture="state", hidden=256, n_layers=3)
 
 PRESET_CONFIGS = {
@@ -59,8 +61,9 @@ PRESET_CONFIGS = {
     "cpu": RLPreset(
         # compile_updates: the same updates ~1.3x faster on 2 cores (docs/experiments.md, "Measured on 2 cores"); smoke stays eager
         agent=CPU_AGENT, ddpg=replace(CPU_DDPG, compile_updates=True), her=HERConfig(strategy="future", k=4, capacity_transitions=100_000),
+        # the per-epoch curve on the first 50 of its 100 scenes, a stage's last epoch on all 100
         loop=LoopConfig(epochs=12, cycles_per_epoch=10, episodes_per_cycle=20, updates_per_cycle=40, n_envs=2,
-                        eval_episodes=100),
+                        eval_episodes=100, curve_eval_episodes=50),
         state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=256),
         state_loop=LoopConfig(epochs=40, cycles_per_epoch=10, episodes_per_cycle=10, updates_per_cycle=40, n_envs=2,
                               eval_episodes=20),

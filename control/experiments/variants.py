@@ -20,16 +20,23 @@ class Stage:
     """A stage that starts from the previous stage's weights; it trains RLPreset.finetune_epochs."""
 
 
-def _chain(active: bool, distractor_kwargs: dict | None = None) -> tuple[Stage, ...]:
+def _chain(active: bool, distractor_kwargs: dict | None = None, every: dict | None = None) -> tuple[Stage, ...]:
     """Paper curriculum: without distractors first (active cameras: static-camera pretraining
-    first), then with distractors from those weights."""
-    d = distractor_kwargs or {}
-    stages = [Stage("static-nodistr", "control.envs:OccludedPush-v0",
+    first), then with distractors from those weights. ``every``: env settings of every stage (e.g. the
+    observation's memory)."""
+    e = every or {}
+    d = {**e, **(distractor_kwargs or {})}
+    stages = [Stage("static-nodistr", "control.envs:OccludedPush-v0", dict(e),
                     camera_override=CameraPolicy.STATIC if active else None)]
     if active:
-        stages.append(Stage("active-nodistr", "control.envs:OccludedPush-v0", finetune=True))
+        stages.append(Stage("active-nodistr", "control.envs:OccludedPush-v0", dict(e), finetune=True))
     stages.append(Stage("distractors", "control.envs:OccludedPushDistractors-v0", d, finetune=True))
     return tuple(stages)
+
+
+#: Ours, the eye's memory (PushEnvConfig.memory): the estimate's age in the observation, and a held estimate that
+#: follows the gripper's pushes while the cube is missed; every stage, so the policy is trained as it is evaluated.
+MEMORY = {"memory": "filter"}
 
 
 #: variant -> (architecture, curriculum). docs/spec.md "Variants to run".
@@ -52,6 +59,10 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     # cam-active-abstr's pretrained curve; like the two above, nothing reads a distractor stage of it
     "cam-active-abstr-nopretrain": ("cam-active-abstr", (Stage("active-nodistr", "control.envs:OccludedPush-v0"),)),
     "cam-active-abstr-scratch": ("cam-active-abstr", (Stage("distractors", "control.envs:OccludedPushDistractors-v0"),)),
+    # ours: the paper's three camera policies with the estimate's memory (MEMORY), learned vs random vs static
+    "cam-active-abstr-mem": ("cam-active-abstr", _chain(True, every=MEMORY)),
+    "cam-random-mem": ("cam-random", _chain(False, every=MEMORY)),
+    "cam-static-mem": ("cam-static", _chain(False, every=MEMORY)),
     # the learner's proof: true cube xy observed, no image (beyond the paper)
     "state": ("state", (Stage("state", "control.envs:OccludedPushState-v0"),)),
 }
@@ -77,4 +88,7 @@ GRID = ("cam-static", "cam-static-absolute", "cam-static-image", "cam-active-abs
 TABLE1 = ("cam-active-abstr", "cam-active-abstr-vis", "cam-active-full", "cam-random", "cam-static")
 #: The variants evaluated with the real detector in distractor scenes: Table 1's, and the from-scratch run of the
 #: curriculum claim and ours (rows below the paper's). The others of GRID are read at their first stage (Fig. 2a).
+#: (MEMORY_VARIANTS are evaluated too, `control.experiments.paper`.)
 EVALUATED = TABLE1 + ("cam-active-abstr-scratch", "cam-active-abstr-randpre")
+#: Ours: the camera policies with memory, evaluated like Table 1's (rows below the paper's).
+MEMORY_VARIANTS = ("cam-active-abstr-mem", "cam-random-mem", "cam-static-mem")

@@ -226,6 +226,70 @@ def test_estimate_is_kept_on_a_miss():
     e.close()
 
 
+def test_memory_age_counts_the_steps_since_the_estimate_was_detected():
+    e = OccludedPushEnv(detector=_AlwaysAt([30, 30, 40, 40]), memory="age", privileged_state=True)
+    fields = e.observation_fields
+    assert fields[: len(OBSERVATION_FIELDS)] == OBSERVATION_FIELDS and fields[-1] == "estimate_age"
+    obs, _ = e.reset(seed=0)
+    assert obs["observation"].shape == (len(fields),) and obs["observation"][-1] == 0.0
+    est = obs["observation"][2:4].copy()
+    e.detector = _NeverDetects()
+    T = e.config.max_episode_steps
+    for k in range(1, 4):
+        obs, *_ = e.step(np.array([0.5, 0.5, 0, 0]))
+        assert obs["observation"][-1] == pytest.approx(k / T)
+        assert obs["observation"][-1] == obs["privileged"][e.privileged_fields.index("steps_since_detection")]
+        np.testing.assert_array_equal(obs["observation"][2:4], est)  # 'age' holds the estimate as 'none' does
+    e.close()
+    blind = OccludedPushEnv(detector=_NeverDetects(), memory="age")
+    assert blind.reset(seed=0)[0]["observation"][-1] == 1.0  # nothing detected yet
+    blind.close()
+
+
+def test_memory_none_observes_what_the_paper_does(env):
+    assert env.config.memory == "none" and env.observation_fields == OBSERVATION_FIELDS
+
+
+def test_the_filter_pushes_a_held_estimate_out_of_the_gripper_and_leaves_a_far_one():
+    e = OccludedPushEnv(memory="filter")
+    e.reset(seed=0)
+    r = e.config.memory_contact_m
+    g = np.array([1.3, 0.7])
+    near = g + np.array([0.01, 0.0])
+    np.testing.assert_allclose(e._pushed(near, g), g + np.array([r, 0.0]))
+    far = g + np.array([0.0, r + 0.01])
+    np.testing.assert_array_equal(e._pushed(far, g), far)
+    e._last_gripper = g - np.array([0.0, 0.05])  # on the gripper: ahead of its last move
+    np.testing.assert_allclose(e._pushed(g.copy(), g), g + np.array([0.0, r]))
+    e.close()
+
+
+def test_the_filter_moves_only_missed_estimates_and_keeps_them_out_of_the_gripper():
+    """The same seed and actions with 'age' and 'filter': the same estimate on every detected step; on a missed
+    step the filter's is the held one or at least memory_contact_m from the gripper."""
+    envs = {m: OccludedPushEnv(memory=m) for m in ("age", "filter")}
+    rng = np.random.default_rng(0)
+    pushed = 0
+    for seed in range(4):
+        obs = {m: e.reset(seed=seed)[0] for m, e in envs.items()}
+        for _ in range(20):
+            a = np.clip(np.r_[obs["age"]["observation"][2:4] - obs["age"]["observation"][0:2], 0, 0] * 20
+                        + rng.normal(0, 0.3, 4), -1, 1)  # towards the estimate: pushes happen
+            out = {m: e.step(a) for m, e in envs.items()}
+            o, f = out["age"][0]["observation"], out["filter"][0]["observation"]
+            if out["age"][4]["detected"]:
+                np.testing.assert_array_equal(o[2:4], f[2:4])
+            elif not np.array_equal(f[2:4], obs["filter"]["observation"][2:4]):
+                assert np.linalg.norm(f[2:4] - f[0:2]) >= envs["filter"].config.memory_contact_m - 1e-6
+                pushed += 1
+            obs = {m: out[m][0] for m in envs}
+            if out["age"][2] or out["age"][3]:
+                break
+    for e in envs.values():
+        e.close()
+    assert pushed > 0  # the rollouts did push held estimates
+
+
 def test_bad_actions_are_refused_with_a_message(env):
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(4,\)"):
@@ -243,6 +307,8 @@ def test_bad_actions_are_refused_with_a_message(env):
         (dict(substeps=0), "substeps"),
         (dict(camera_stepsize=1), "unknown option"),
         (dict(lift_plane_height_m=1.0), "lift_plane_height_m"),
+        (dict(memory="gru"), "memory"),
+        (dict(memory="filter", memory_contact_m=0.0), "memory_contact_m"),
     ],
 )
 def test_bad_config_is_refused_with_a_message(kwargs, match):

@@ -1,8 +1,10 @@
 """The training loop: which scenes it collects, what the normaliser sees, and exact resumption."""
 
 import numpy as np
+import pytest
 import torch
 
+from control.agents import AgentConfigError, LoopConfig
 from control.agents.train import cpu_counters, training_episode_seed
 from tests.control.agents.toy_run import build
 
@@ -24,6 +26,18 @@ def test_evaluation_does_not_change_the_training_scenes(tmp_path):
     a = _one_epoch(tmp_path, "a", eval_episodes=2)
     b = _one_epoch(tmp_path, "b", eval_episodes=6)
     np.testing.assert_array_equal(_start_positions(a), _start_positions(b))
+
+
+def test_the_curve_evaluates_fewer_episodes_and_the_stages_last_epoch_all(tmp_path):
+    t = build(tmp_path / "c", epochs=3, cycles=1, eval_episodes=6, curve_eval_episodes=2)
+    asked = []
+    evaluate = t.evaluate
+    t.evaluate = lambda collector, episodes=None: asked.append(episodes) or evaluate(collector, episodes)
+    t.train()
+    assert asked == [2, 2, None]
+    assert [row["eval_episodes"] for row in t.history] == [2, 2, 6]
+    with pytest.raises(AgentConfigError, match="curve_eval_episodes"):
+        LoopConfig(eval_episodes=6, curve_eval_episodes=7)
 
 
 def test_training_seeds_see_different_scenes_in_every_epoch(tmp_path):

@@ -16,14 +16,15 @@ from tests.control.toy_goal_env import PointGoalEnv
 
 
 def build(run_dir: Path, epochs: int, seed: int = 0, cycles: int = 10, on_event=None, eval_episodes: int = 20,
-          strategy: str = "future", k: int = 4) -> Trainer:
+          strategy: str = "future", k: int = 4, curve_eval_episodes: int | None = None) -> Trainer:
     env = PointGoalEnv()
     ddpg = DDPGConfig(batch_size=128, random_eps=0.3, noise_std=0.2, target_clip=(-1 / (1 - 0.98), 0.0))
     agent = DDPGAgent(AgentConfig(architecture="state-plain", hidden=64), ddpg, 2, 2, 2, None, None, seed=seed)
     replay = EpisodeReplay(HERConfig(strategy=strategy, k=k, capacity_transitions=20_000), env.max_steps, 2, 2, 2,
                            None, ddpg.batch_size)
     loop = LoopConfig(epochs=epochs, cycles_per_epoch=cycles, episodes_per_cycle=4, updates_per_cycle=20, n_envs=2,
-                      vectorization="sync", eval_episodes=eval_episodes, torch_threads=1)
+                      vectorization="sync", eval_episodes=eval_episodes, torch_threads=1,
+                      curve_eval_episodes=curve_eval_episodes)
     return Trainer(PointGoalEnv, (env.compute_reward, env.compute_terminated), agent, replay, loop, run_dir,
                    {"toy": True}, seed=seed, log=lambda s: print(s, flush=True), on_event=on_event)
 

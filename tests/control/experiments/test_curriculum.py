@@ -95,3 +95,33 @@ def test_the_same_seed_gives_the_same_first_epoch_of_make_rl_and_another_seed_ot
     a, b, c = (first_observations(tmp_path / r, s) for r, s in (("a", 0), ("b", 0), ("c", 1)))
     np.testing.assert_array_equal(a, b)
     assert not np.isclose(a[:, None], c[None]).all(axis=2).any(), "seeds 0 and 1 share a training scene"
+
+
+def test_the_compile_cache_lives_in_the_artifacts_folder_unless_one_is_named(tmp_path, monkeypatch):
+    from control.experiments.curriculum import use_compile_cache
+
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    assert use_compile_cache(tmp_path) == tmp_path.resolve() / "inductor-cache"
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "mine"))
+    assert use_compile_cache(tmp_path / "other") == tmp_path / "mine"
+
+
+def test_a_memory_variant_reads_the_estimates_age_and_is_evaluated_in_an_env_that_remembers(tmp_path):
+    from control.experiments.curriculum import policy_observation_kwargs
+
+    _, stages = VARIANTS["cam-active-abstr-mem"]
+    assert all(s.env_kwargs["memory"] == "filter" for s in stages)
+    trainer, _ = build_stage("cam-active-abstr-mem", stages[0], PRESET_CONFIGS["smoke"], 0, tmp_path / "mem", {})
+    plain, _ = build_stage("cam-active-abstr", VARIANTS["cam-active-abstr"][1][0], PRESET_CONFIGS["smoke"], 0,
+                           tmp_path / "plain", {})
+    assert trainer.agent.layout.memory == (7, 8) and plain.agent.layout.memory is None
+    assert trainer.agent.normalizer.mean.shape[0] == plain.agent.normalizer.mean.shape[0] + 1  # + the age
+    ck = checkpoint(tmp_path, "cam-active-abstr-mem")
+    assert policy_observation_kwargs(ck) == {"memory": "filter"}
+    assert policy_observation_kwargs(checkpoint(tmp_path, "cam-static")) == {}
+    env = gym.make(ev.EVAL_ENV_ID, **policy_observation_kwargs(ck))
+    agent, _ = load_policy(ck, env)
+    obs, _ = env.reset(seed=0)
+    assert agent.act(obs["observation"][None], obs["desired_goal"][None], obs["image"][None], explore=False).shape == (1, 4)
+    with pytest.raises(AgentConfigError, match="does not fit this env"):  # the paper's observation has no age
+        load_policy(ck, gym.make(ev.EVAL_ENV_ID))

@@ -168,3 +168,27 @@ def test_a_detector_retrained_in_place_evaluates_the_policies_again_and_table_1_
     rates, episodes = real_detector_rates(root, "cam-static")
     assert len(rates) == 1 and episodes == 1
     assert sum(r["episodes"] for r in eye_figure(root / "eval", tmp_path / "eye")) == 1
+
+
+def test_asking_for_other_videos_does_not_evaluate_again_and_every_evaluation_names_its_commit_and_machine(tmp_path):
+    torch.set_num_threads(2)
+    root = tmp_path / "smoke"
+    _, stages = VARIANTS["cam-static"]
+    trainer, _ = build_stage("cam-static", stages[-1], PRESET_CONFIGS["smoke"], 0,
+                             stage_dir(root, "cam-static", 0, "distractors"), {})
+    trainer.save()
+    _write_detector(root / "detector" / "last.pt", seed=0)
+    lines = []
+    ev.evaluate_runs("smoke", root, ["cam-static"], [0], ev.EvalConfig(episodes=1, videos=0, score_threshold=0.5),
+                     log=lines.append, device="cpu")
+    record = json.loads((root / "eval/cam-static/seed0/eval.json").read_text())
+    assert record["git_sha"] and record["machine"]["cpus"] >= 1 and record["machine"]["cpu"]
+    lines.clear()
+    ev.evaluate_runs("smoke", root, ["cam-static"], [0], ev.EvalConfig(episodes=1, videos=1, score_threshold=0.5),
+                     log=lines.append, device="cpu")
+    assert any("already evaluated" in x for x in lines)  # the GIFs do not change the numbers
+    lines.clear()
+    ev.evaluate_runs("smoke", root, ["cam-static"], [0], ev.EvalConfig(episodes=2, videos=0, score_threshold=0.5),
+                     log=lines.append, device="cpu")
+    assert not any("already evaluated" in x for x in lines)  # more episodes do
+    assert not ev.same_evaluation({"eval": {"episodes": 1, "videos": 0}}, {"eval": {"episodes": 2, "videos": 0}})

@@ -1,5 +1,7 @@
 """Export of a grid's small results and putting them back: what a cell keeps, what trains again."""
 
+import json
+
 import gymnasium as gym
 import torch
 
@@ -7,7 +9,9 @@ from control.experiments import curriculum
 from control.experiments.curriculum import load_policy, train_curriculum
 from control.experiments.export import borrow_stages, export_cell, export_results, restore_cell
 from control.experiments.figures import figure2
-from control.experiments.runs import RESTORED_POLICY, last_stage_checkpoint, read_stage_record, run_name, stage_dir
+from control.experiments.runs import (
+    RESTORED_POLICY, last_stage_checkpoint, read_stage_record, recorded_sim_detector, run_name, stage_dir,
+)
 from tests.control.experiments.run_folders import checkpoint, exported_cell, progress, stage_files
 
 
@@ -237,3 +241,19 @@ def test_the_committed_full_policies_still_load_for_acting(tmp_path):
     committed = Path(__file__).resolve().parents[3] / "results/cpu/grid/rl/cam-active-abstr/seed0/policy.pt"
     agent, record = load_policy(committed, gym.make("control.envs:OccludedPushDistractors-v0"))
     assert not agent.actor_only and record["variant"] == "cam-active-abstr"
+
+
+def test_a_stage_trained_with_another_simulated_detector_or_settings_is_not_lent(tmp_path):
+    root = tmp_path / "root"
+    first = stage_dir(root, "cam-active-abstr", 1, "static-nodistr")
+    stage_files(first, 2, 2)
+    (first / "checkpoint.pt").write_bytes(checkpoint(tmp_path, "cam-active-abstr").read_bytes())
+    record = json.loads((first / "config.json").read_text())
+    calibrated = {"choice": "calibrated", "file": "c.json",
+                  "params": {**recorded_sim_detector({})["params"], "p_of_v": {"x": [0.0, 1.0], "y": [0.5, 0.9]}}}
+    (first / "config.json").write_text(json.dumps({**record, "sim_detector": calibrated}))
+    assert borrow_stages(root, "cam-active-abstr-vis", 1) is None  # the borrower trains with the paper's p(v)
+    assert borrow_stages(root, "cam-active-abstr-vis", 1, sim_detector=calibrated,
+                         settings=["ddpg.batch_size=128"]) is None  # the lender had no --set
+    assert borrow_stages(root, "cam-active-abstr-vis", 1, sim_detector=calibrated) == (
+        "cam-active-abstr", ["static-nodistr"])
