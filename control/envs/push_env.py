@@ -65,12 +65,14 @@ class PushEnvConfig:
     """What the observation keeps of the cube between detections. 'none' (the paper): the last detected estimate
     ô, held unchanged while the cube is missed, and no word of how old it is. 'age': the same ô, and its age
     appended as the field 'estimate_age' (steps since the detection that set it / max_episode_steps; 1 before the
-    first). 'filter': the age, and a missed step moves the held ô with the gripper where the gripper pushes into
-    it: an ô closer than memory_contact_m to the gripper is put back at that distance along the line from the
-    gripper (a pushed cube moves ahead of the gripper), so the estimate follows a push it cannot see."""
-    memory_contact_m: float = 0.045
-    """With memory='filter': the distance between the gripper's and the cube's xy at contact (the cube's half
-    size 0.03 m + the closed fingers' ~0.015 m half width)."""
+    first). 'filter': the age, and a missed step moves the held ô where the gripper's move ran into it (pushed on
+    along the move, `_pushed`), so the estimate follows a push it cannot see."""
+    memory_contact_m: float = 0.035
+    memory_push_gain: float = 2.25
+    """With memory='filter': the gripper-to-cube xy distance at contact, and how far a pushed cube moves per metre
+    of the gripper's move after contact (it slides ahead). Chosen by benchmarks/estimate_filter.py: of the settings
+    it tries, the smallest one-step error of a held estimate against the true cube (docs/experiments.md,
+    "The estimate's memory")."""
     max_episode_steps: int = 20
     """Time-out: truncation, not termination (bootstrap)."""
     success_radius_m: float = 0.02
@@ -95,8 +97,9 @@ class PushEnvConfig:
             raise ConfigError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
         if self.memory not in MEMORY_CHOICES:
             raise ConfigError(f"memory must be one of {MEMORY_CHOICES}, got {self.memory!r}")
-        if not self.memory_contact_m > 0:
-            raise ConfigError(f"memory_contact_m must be > 0, got {self.memory_contact_m}")
+        if not (self.memory_contact_m > 0 and self.memory_push_gain >= 0):
+            raise ConfigError(f"memory_contact_m must be > 0 and memory_push_gain >= 0, got {self.memory_contact_m}, "
+                              f"{self.memory_push_gain}")
         if not self.success_radius_m > 0:
             raise ConfigError(f"success_radius_m must be > 0, got {self.success_radius_m}")
         if not np.isfinite(self.step_reward) or not np.isfinite(self.visibility_reward):
@@ -308,19 +311,24 @@ class OccludedPushEnv(gym.Env):
 
 
     def _pushed(self, estimate: np.ndarray, gripper: np.ndarray) -> np.ndarray:
-        """memory='filter': a held estimate closer than memory_contact_m to the gripper, put back at that distance
-        on the line from the gripper through it (along the gripper's last move where the two coincide)."""
-        r = self.config.memory_contact_m
-        off = estimate - gripper
-        d = float(np.linalg.norm(off))
-        if d >= r:
+        """memory='filter': a held estimate that the gripper's last move (from ``_last_gripper`` to ``gripper``)
+        ran into, pushed on along that move: contact where the moving gripper first comes within
+        memory_contact_m of it, then memory_push_gain x the rest of the move (a pushed cube slides ahead of the
+        gripper). An estimate the move does not reach stays where it is."""
+        move = gripper - self._last_gripper
+        length = float(np.linalg.norm(move))
+        if length < 1e-9:
             return estimate
-        if d < 1e-9:
-            off = gripper - self._last_gripper
-            d = float(np.linalg.norm(off))
-            if d < 1e-9:
-                return estimate
-        return gripper + off / d * r
+        ahead = move / length
+        along = float((estimate - self._last_gripper) @ ahead)
+        aside2 = float(np.sum((estimate - self._last_gripper) ** 2)) - along * along
+        r = self.config.memory_contact_m
+        if along < 0 or aside2 >= r * r:
+            return estimate
+        contact = max(along - float(np.sqrt(r * r - aside2)), 0.0)
+        if contact >= length:
+            return estimate
+        return estimate + self.config.memory_push_gain * (length - contact) * ahead
 
 
 def _info_field(info, key: str, shape: tuple) -> np.ndarray:

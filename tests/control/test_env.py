@@ -250,23 +250,26 @@ def test_memory_none_observes_what_the_paper_does(env):
     assert env.config.memory == "none" and env.observation_fields == OBSERVATION_FIELDS
 
 
-def test_the_filter_pushes_a_held_estimate_out_of_the_gripper_and_leaves_a_far_one():
+def test_the_filter_pushes_an_estimate_that_the_grippers_move_runs_into_and_leaves_the_others():
     e = OccludedPushEnv(memory="filter")
     e.reset(seed=0)
-    r = e.config.memory_contact_m
-    g = np.array([1.3, 0.7])
-    near = g + np.array([0.01, 0.0])
-    np.testing.assert_allclose(e._pushed(near, g), g + np.array([r, 0.0]))
-    far = g + np.array([0.0, r + 0.01])
-    np.testing.assert_array_equal(e._pushed(far, g), far)
-    e._last_gripper = g - np.array([0.0, 0.05])  # on the gripper: ahead of its last move
-    np.testing.assert_allclose(e._pushed(g.copy(), g), g + np.array([0.0, r]))
+    r, k = e.config.memory_contact_m, e.config.memory_push_gain
+    e._last_gripper = np.array([1.2, 0.7])
+    g = np.array([1.25, 0.7])  # a 5 cm move along +x
+    ahead = np.array([1.28, 0.7])  # 8 cm ahead of the start: the gripper touches it after 8 cm - r
+    contact = max(0.08 - r, 0.0)
+    np.testing.assert_allclose(e._pushed(ahead, g), ahead + [k * (0.05 - contact), 0.0])
+    np.testing.assert_array_equal(e._pushed(np.array([1.2, 0.7 + r + 0.001]), g), [1.2, 0.7 + r + 0.001])  # beside
+    np.testing.assert_array_equal(e._pushed(np.array([1.15, 0.7]), g), [1.15, 0.7])  # behind the move
+    np.testing.assert_array_equal(e._pushed(np.array([1.35, 0.7]), g), [1.35, 0.7])  # beyond its reach
+    e._last_gripper = g.copy()
+    np.testing.assert_array_equal(e._pushed(ahead, g), ahead)  # no move, no push
     e.close()
 
 
 def test_the_filter_moves_only_missed_estimates_and_keeps_them_out_of_the_gripper():
     """The same seed and actions with 'age' and 'filter': the same estimate on every detected step; on a missed
-    step the filter's is the held one or at least memory_contact_m from the gripper."""
+    step the filter's is the held one or moved along the gripper's move."""
     envs = {m: OccludedPushEnv(memory=m) for m in ("age", "filter")}
     rng = np.random.default_rng(0)
     pushed = 0
@@ -280,7 +283,8 @@ def test_the_filter_moves_only_missed_estimates_and_keeps_them_out_of_the_grippe
             if out["age"][4]["detected"]:
                 np.testing.assert_array_equal(o[2:4], f[2:4])
             elif not np.array_equal(f[2:4], obs["filter"]["observation"][2:4]):
-                assert np.linalg.norm(f[2:4] - f[0:2]) >= envs["filter"].config.memory_contact_m - 1e-6
+                move = f[0:2] - obs["filter"]["observation"][0:2]
+                assert np.dot(f[2:4] - obs["filter"]["observation"][2:4], move) > 0  # pushed along the move
                 pushed += 1
             obs = {m: out[m][0] for m in envs}
             if out["age"][2] or out["age"][3]:
@@ -309,6 +313,7 @@ def test_bad_actions_are_refused_with_a_message(env):
         (dict(lift_plane_height_m=1.0), "lift_plane_height_m"),
         (dict(memory="gru"), "memory"),
         (dict(memory="filter", memory_contact_m=0.0), "memory_contact_m"),
+        (dict(memory="filter", memory_push_gain=-1.0), "memory_push_gain"),
     ],
 )
 def test_bad_config_is_refused_with_a_message(kwargs, match):
