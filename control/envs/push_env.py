@@ -73,6 +73,11 @@ class PushEnvConfig:
     of the gripper's move after contact (it slides ahead). Chosen by benchmarks/estimate_filter.py: of the settings
     it tries, the smallest one-step error of a held estimate against the true cube (docs/experiments.md,
     "The estimate's memory")."""
+    render_images: bool = True
+    """False: nothing is rendered and the ``image`` observation is black (zeros), for a stage where nothing reads the
+    image: an agent whose actor runs without it (AgentConfig.skip_idle_encoder) and whose critic is privileged, and
+    a detector that reads none (the simulated one; another is refused). `control.experiments.curriculum.build_stage`
+    sets it there: the same episodes, ~2x faster collection (docs/experiments.md, "Cheaper cells")."""
     max_episode_steps: int = 20
     """Time-out: truncation, not termination (bootstrap)."""
     success_radius_m: float = 0.02
@@ -144,6 +149,9 @@ class OccludedPushEnv(gym.Env):
         step_s = self.config.world.substeps * self.config.world.timestep_s
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / step_s))}
         self.detector: Detector = detector if detector is not None else SimulatedDetector()
+        if not self.config.render_images and not isinstance(self.detector, SimulatedDetector):
+            raise ConfigError(f"render_images=False gives the detector black images; {type(self.detector).__name__} "
+                              f"reads them: render them (the default), or use the SimulatedDetector")
         from control.sim.world import PushWorld  # mujoco (and the GL backend) on first use only
 
         self.world = PushWorld(self.config.world)
@@ -261,7 +269,8 @@ class OccludedPushEnv(gym.Env):
             image, det = None, Detection(True, None, 1.0)
             self._estimate, detected = world.cube_xy, True
         else:
-            image = world.render_rgb()
+            n = cfg.world.image_size_px
+            image = world.render_rgb() if cfg.render_images else np.zeros((n, n, 3), np.uint8)
             det = self.detector.detect(Frame(image, view.amodal_box_xyxy, view.visible_fraction))
             detected = False
         if not cfg.state_only and det.detected and det.box_xyxy is not None:

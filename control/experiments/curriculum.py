@@ -139,12 +139,15 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
     space = reward_env.observation_space
     image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
     agent = make_agent(agent_cfg, ddpg_cfg, reward_env, seed=seed, device=device)
+    render = not (agent.encoder_idle and agent.critic.encoder is None)
+    if not render:  # nothing of the agent reads the image in this stage, the simulated detector neither: none rendered
+        make_env = functools.partial(gym.make, stage.env_id, **env_kwargs, render_images=False)
     replay = EpisodeReplay(her_cfg, reward_env.config.max_episode_steps, space["observation"].shape[0],
                            space["desired_goal"].shape[0], reward_env.action_space.shape[0], image_shape,
                            ddpg_cfg.batch_size, privileged_dim=agent.dims.get("privileged", 0))
     record = {"variant": variant, "stage": to_dict(stage), "agent": to_dict(agent_cfg), "ddpg": to_dict(ddpg_cfg),
               "her": to_dict(her_cfg), "loop": to_dict(loop_cfg), "seed": seed, "device": str(agent.device),
-              "precision_resolved": agent.precision, **(record_extra or {})}
+              "precision_resolved": agent.precision, "render_images": render, **(record_extra or {})}
     trainer = Trainer(make_env, (reward_env.compute_reward, reward_env.compute_terminated), agent, replay, loop_cfg,
                       run_dir, record, seed=seed)
     return trainer, record

@@ -43,6 +43,19 @@ class CubeView:
     modal_pixels: int
 
 
+def _load_torch_compiler_first() -> None:
+    """In a process that has imported torch, load torch's compiler stack (torch._dynamo, and with it triton's
+    LLVM) before the first GL context: once Mesa's software renderer (its own LLVM) has been loaded and a closed
+    env's renderer torn down, triton's first import crashes the process (seen here: the first torch optimiser,
+    which imports torch._dynamo, built after an env was closed and collected). Processes without torch pay
+    nothing; one that imports torch only after closing its envs is not covered (import torch first).
+    tests/control/test_env.py::test_a_torch_optimiser_after_a_closed_env_does_not_crash."""
+    import sys
+
+    if "torch" in sys.modules and "torch._dynamo" not in sys.modules:
+        import torch._dynamo  # noqa: F401
+
+
 class PushWorld:
     """MuJoCo world of docs/spec.md: Fetch arm, table, cube, goal, three distractor slots, camera.
 
@@ -158,6 +171,7 @@ class PushWorld:
     def _renderer(self, height: int, width: int) -> mujoco.Renderer:
         key = (height, width)
         if key not in self._renderers:
+            _load_torch_compiler_first()
             self._renderers[key] = mujoco.Renderer(self.model, height, width)
         return self._renderers[key]
 

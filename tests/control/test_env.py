@@ -338,3 +338,45 @@ def test_state_only_setting_observes_the_true_cube_and_no_image():
     obs, *_ = e.step(np.array([0.5, 0.5, 0.0, 0.0]))
     np.testing.assert_allclose(obs["observation"][2:4], obs["achieved_goal"], atol=1e-6)
     e.close()
+
+
+def test_without_rendering_the_image_is_black_and_everything_else_the_same(monkeypatch):
+    drawn, blank = OccludedPushEnv(), OccludedPushEnv(render_images=False)
+    calls = []
+    render = blank.world.render_rgb
+    monkeypatch.setattr(blank.world, "render_rgb", lambda *a, **k: calls.append(1) or render(*a, **k))
+    a, b = drawn.reset(seed=5)[0], blank.reset(seed=5)[0]
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        assert not b["image"].any() and a["image"].any()
+        np.testing.assert_array_equal(a["observation"], b["observation"])
+        act = rng.uniform(-1, 1, 4)
+        (a, ra, *_), (b, rb, *_) = drawn.step(act), blank.step(act)
+        assert ra == rb
+    assert not calls
+    drawn.close(), blank.close()
+
+
+def test_a_detector_that_reads_images_is_refused_without_rendering():
+    with pytest.raises(ConfigError, match="render_images=False"):
+        OccludedPushEnv(detector=_NeverDetects(), render_images=False)
+
+
+def test_a_torch_optimiser_after_a_closed_env_does_not_crash():
+    """A process with torch that renders, closes and collects an env, then builds its first optimiser (which
+    imports torch._dynamo and triton) ran into a segmentation fault; control.sim.world loads the compiler first."""
+    import subprocess
+    import sys
+
+    code = ("import gc, torch, numpy as np\n"
+            "from control.envs import OccludedPushEnv\n"
+            "def run():\n"
+            "    e = OccludedPushEnv()\n"
+            "    e.reset(seed=0)\n"
+            "    e.step(np.zeros(4))\n"
+            "    e.close()\n"
+            "run(); gc.collect()\n"
+            "torch.optim.Adam(torch.nn.Linear(2, 2).parameters())\n"
+            "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]

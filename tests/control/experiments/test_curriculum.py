@@ -125,3 +125,28 @@ def test_a_memory_variant_reads_the_estimates_age_and_is_evaluated_in_an_env_tha
     assert agent.act(obs["observation"][None], obs["desired_goal"][None], obs["image"][None], explore=False).shape == (1, 4)
     with pytest.raises(AgentConfigError, match="does not fit this env"):  # the paper's observation has no age
         load_policy(ck, gym.make(ev.EVAL_ENV_ID))
+
+
+def test_a_stage_where_nothing_reads_the_image_renders_none_and_trains_the_same(tmp_path):
+    import torch
+
+    preset = PRESET_CONFIGS["smoke"]
+    first, second = VARIANTS["cam-active-abstr"][1][:2]
+    trainer, record = build_stage("cam-active-abstr", first, preset, 0, tmp_path / "a", {})
+    env = trainer.make_env()
+    assert record["render_images"] is False and env.unwrapped.config.render_images is False
+    env.close()
+    for variant, stage in (("cam-active-abstr", second), ("cam-static", VARIANTS["cam-static"][1][0])):
+        assert build_stage(variant, stage, preset, 0, tmp_path / variant, {})[1]["render_images"] is True
+    import functools
+
+    other, _ = build_stage("cam-active-abstr", first, preset, 0, tmp_path / "b", {})
+    other.make_env = functools.partial(other.make_env, render_images=True)  # the same stage, rendered
+    env = other.make_env()
+    assert env.unwrapped.config.render_images is True
+    env.close()
+    trainer.train(), other.train()
+    for k, v in trainer.agent.actor.state_dict().items():  # the same episodes and updates: the same weights
+        assert torch.equal(v, other.agent.actor.state_dict()[k]), k
+    n = trainer.replay.n_episodes
+    assert n == other.replay.n_episodes and np.array_equal(trainer.replay.obs[:n], other.replay.obs[:n])
