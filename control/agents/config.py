@@ -99,7 +99,7 @@ class AgentConfig:
     TD target and no loss but the unused camera head's action L2, so the updates and acting skip the CNN
     (the camera head is then held near zero on the trunk alone) and the encoder keeps its weights until the
     camera is handed over. False: the original, which runs (and L2-shapes) it anyway. The cpu preset's
-    first stage of cam-active-abstr is ~3x cheaper with it (docs/experiments.md, "An idle encoder")."""
+    first stage of cam-active-abstr takes less than half the time with it (docs/experiments.md, "Cheaper cells")."""
     camera_override: CameraPolicy | None = None
     """None: the architecture decides (ArchSpec.camera); CameraPolicy.STATIC ('static'): camera action
     forced to zero (the curriculum's static-camera pretraining of an active agent); RANDOM ('random'):
