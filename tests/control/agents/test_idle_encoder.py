@@ -8,17 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from control.agents import AgentConfig, Batch, DDPGAgent, DDPGConfig, ObservationLayout
+from control.agents import AgentConfig, DDPGAgent, DDPGConfig, ObservationLayout
 from control.camera import CameraPolicy
+from tests.control.agents.image_batch import image_batch
 
 
 def _batch(n=16, seed=0):
-    rng = np.random.default_rng(seed)
-    return Batch(obs=rng.uniform(-1, 1, (n, 7)).astype(np.float32), next_obs=rng.uniform(-1, 1, (n, 7)).astype(np.float32),
-                 image=rng.integers(0, 255, (n, 64, 64, 3), dtype=np.uint8),
-                 next_image=rng.integers(0, 255, (n, 64, 64, 3), dtype=np.uint8),
-                 goal=rng.uniform(-1, 1, (n, 2)).astype(np.float32), action=rng.uniform(-1, 1, (n, 4)).astype(np.float32),
-                 reward=-np.ones(n, np.float32), terminal=np.zeros(n, np.float32))
+    return image_batch(n, seed)
 
 
 def _agent(architecture="cam-active-abstr", camera="static", skip=True, **agent):

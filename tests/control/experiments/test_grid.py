@@ -65,7 +65,8 @@ def test_each_finished_cell_names_the_machine_it_ran_on(tmp_path):
     done = run_cells([Cell("v", 0)], lambda v, s: s, engine="local", retries=0, log=lambda _: None)
     where = done[Cell("v", 0)]["machine"]
     assert where["cpus"] == os.cpu_count() and where["cpu"]  # grid.json's minutes say which machine made them
-    assert set(where) == {"cpu", "cache", "cpus", "gpu"}
+    assert set(where) == {"cpu", "cache", "cpus", "gpu", "simd"}
+    assert where["simd"] is None or set(where["simd"]) <= {"avx2", "avx512f", "avx512_bf16", "amx_bf16"}
     record_cell(tmp_path / "grid.json", Cell("v", 0), {**done[Cell("v", 0)], "result": []}, "local", 2)
     assert json.loads((tmp_path / "grid.json").read_text())["cells"][0]["machine"] == where
 
