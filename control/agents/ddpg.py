@@ -245,7 +245,7 @@ class DDPGAgent:
         acting_mode = self.cfg.batch_norm == "always_batch"
         if self.actor.training != acting_mode:  # Module.train walks every submodule: only when it changes
             self.actor.train(acting_mode)
-        grip, cam = self.actor(self._vec(obs, goal), None if self.encoder_idle else self._image(image))
+        grip, cam = self.actor(self._vec(obs, goal), self._actor_image(self._image(image)))
         a = self._assemble(grip, cam, self._random_camera(len(obs), rng)).cpu().numpy().astype(np.float64)
         if explore:
             a = np.clip(a + self._noise_scale(a.shape[1]) * rng.normal(size=a.shape), -1, 1)

@@ -103,7 +103,7 @@ def load_policy(checkpoint: Path, env, device: str = "cpu") -> tuple[DDPGAgent, 
 
 
 #: The env settings of a policy's stage that shape what it observes, which its evaluation env must share.
-OBSERVATION_ENV_KWARGS = ("memory", "memory_contact_m")
+OBSERVATION_ENV_KWARGS = ("memory", "memory_contact_m", "memory_push_gain")
 
 
 def policy_observation_kwargs(checkpoint: Path) -> dict:
