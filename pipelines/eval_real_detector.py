@@ -17,6 +17,11 @@ detector retrained to the same last.pt evaluates every policy again, and the tab
 evaluations of one detector and settings (it names those it leaves out). The evaluation itself is
 `control.experiments.evaluation`.
 
+``--set eval.camera=random`` (or ``static``) evaluates the same policies with their eye replaced: the env moves the
+camera uniformly at random (or holds it) whatever the policy's camera head says, into
+artifacts/<preset>/eval-random-camera/ (``python -m pipelines.compare_evals paired`` then pairs it with eval/ scene by
+scene: does the learned eye beat a random one for the hand it trained with?).
+
 Every number of the evaluation is ``--set eval.FIELD=VALUE`` (`make show-preset` lists them); --episodes, --videos
 and --score-threshold are short for eval.episodes, .videos and .score_threshold (the --set ones apply after them).
 """
@@ -28,7 +33,7 @@ import sys
 from pathlib import Path
 
 from control.agents import AgentConfigError
-from control.experiments.evaluation import evaluate_runs, report
+from control.experiments.evaluation import default_eval_root, evaluate_runs, report
 from control.experiments.registry import Flag, preset
 from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, add_settings_argument, artifacts_dir, progress
@@ -55,12 +60,12 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(args.threads)
     root = artifacts_dir(args.preset)
-    out_root = args.out or root / "eval"
     try:
         flags = [Flag(flag, f"eval.{name}", value) for flag, name, value in (
             ("--episodes", "episodes", args.episodes), ("--videos", "videos", args.videos),
             ("--score-threshold", "score_threshold", args.score_threshold)) if value is not None]
         cfg = preset(args.preset, args.settings, flags=flags, stages=("eval",)).eval
+        out_root = args.out or default_eval_root(root, cfg)
         evaluate_runs(args.preset, root, args.variants, args.seeds, cfg, detector_path=args.detector,
                       out_root=out_root, tag=args.tag, progress=progress, device=args.device)
     except (ValueError, FileNotFoundError, AgentConfigError) as e:

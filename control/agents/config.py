@@ -43,6 +43,9 @@ class PrivilegedLayout:
     camera: tuple[int, int]
     distractors: tuple[int, int]
     rest: tuple[int, int]
+    memory: tuple[int, int] | None = None
+    """What the actor's memory holds besides ô (the steps since the last detection, this step's flag): read after
+    ``rest``, or dropped with ``estimate`` where AgentConfig.critic_memory is False. None: part of ``rest``."""
 
 
 #: The camera policies that AgentConfig.camera_override may force (None: the architecture's).
@@ -85,6 +88,12 @@ class AgentConfig:
     critic: str = "symmetric"
     """'symmetric' (the paper: the critic sees what the actor sees, image included); 'privileged'
     (asymmetric: the critic sees simulator truth, no image, see PrivilegedLayout)."""
+    critic_memory: bool = True
+    """With critic='privileged': does the critic also read what the actor's memory holds (its estimate ô and the
+    estimate's age, i.e. the steps since the last detection and this step's flag)? True: state and memory, so the
+    value of a look depends on what the actor already knows (Baisero & Amato, AAMAS 2022, condition on history
+    and state). False: simulator truth alone (gripper, goal, camera, distractors, visible fraction), the
+    ablation of the critic's inputs."""
     augment_shift_px: int = 0
     """Image augmentation in the updates: every image of a batch shifted by up to this many pixels per axis,
     borders repeated (DrQ's random shift; 0: none, the paper). Acting sees the images as rendered."""
@@ -128,6 +137,9 @@ class AgentConfig:
             raise AgentConfigError(f"critic must be 'symmetric' or 'privileged', got {self.critic!r}")
         if self.augment_shift_px < 0 or self.aux_weight < 0:
             raise AgentConfigError("augment_shift_px and aux_weight must be >= 0")
+        if not self.critic_memory and self.critic != "privileged":
+            raise AgentConfigError("critic_memory=False needs critic='privileged' (a symmetric critic reads what the "
+                                   "actor reads)")
         if self.aux_weight > 0 and self.critic != "privileged":
             raise AgentConfigError("aux_weight > 0 needs critic='privileged' (its targets are simulator truth)")
         override = CameraPolicy.parse(self.camera_override, name="camera_override", allowed=CAMERA_OVERRIDES,

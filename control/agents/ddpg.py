@@ -91,7 +91,7 @@ class DDPGAgent:
             self.critic_normalizer = None
         else:
             critic_dim = int(privileged_features(torch.zeros(1, privileged_dim), torch.zeros(1, goal_dim),
-                                                 self.privileged_layout).shape[-1])
+                                                 self.privileged_layout, agent_cfg.critic_memory).shape[-1])
             critic_args = (self.spec, agent_cfg, critic_dim, action_dim, False)
             self.critic_normalizer = Normalizer(critic_dim, ddpg_cfg.norm_std_floor, ddpg_cfg.norm_clip)
         self.critic = Critic(*critic_args)
@@ -160,7 +160,8 @@ class DDPGAgent:
                                self.cfg.camera_in_features)
 
     def _critic_features(self, privileged, goal) -> torch.Tensor:
-        return privileged_features(self._tensor(privileged), self._tensor(goal), self.privileged_layout)
+        return privileged_features(self._tensor(privileged), self._tensor(goal), self.privileged_layout,
+                                   self.cfg.critic_memory)
 
     def update_normalizers(self, obs: np.ndarray, goal: np.ndarray, privileged: np.ndarray | None) -> None:
         """Feed the running statistics with one episode's (relabelled) inputs."""

@@ -37,11 +37,13 @@ def vector_features(kind: str, obs: torch.Tensor, goal: torch.Tensor, layout: Ob
     raise ValueError(f"unknown features {kind!r}")
 
 
-def privileged_features(state: torch.Tensor, goal: torch.Tensor, layout: PrivilegedLayout) -> torch.Tensor:
+def privileged_features(state: torch.Tensor, goal: torch.Tensor, layout: PrivilegedLayout,
+                        memory: bool = True) -> torch.Tensor:
     """The privileged critic's input: gripper, goal, estimate ô and camera relative to the TRUE
     object, each present distractor relative to it ((present, dx, dy), zeros when absent), and the
     rest (visible fraction, steps since the last detection, ...) as it is. Goal terms are computed
-    here, after relabelling, never stored."""
+    here, after relabelling, never stored. ``memory=False`` (AgentConfig.critic_memory): without what the
+    actor's memory holds, ô and ``layout.memory``."""
     def part(r):
         return state[..., r[0] : r[1]]
 
@@ -50,8 +52,14 @@ def privileged_features(state: torch.Tensor, goal: torch.Tensor, layout: Privile
     d = d.reshape(*d.shape[:-1], -1, 3)
     present = d[..., :1]
     d_rel = torch.cat([present, present * (d[..., 1:] - cube.unsqueeze(-2))], dim=-1).flatten(-2)
+    if not memory:
+        if layout.memory is None:
+            raise ValueError("privileged_features(memory=False) needs the layout's memory range")
+        return torch.cat([part(layout.gripper) - cube, goal - cube, part(layout.camera) - cube, d_rel,
+                          part(layout.rest)], dim=-1)
+    held = [part(layout.memory)] if layout.memory is not None else []
     return torch.cat([part(layout.gripper) - cube, goal - cube, part(layout.estimate) - cube,
-                      part(layout.camera) - cube, d_rel, part(layout.rest)], dim=-1)
+                      part(layout.camera) - cube, d_rel, part(layout.rest), *held], dim=-1)
 
 
 def feature_dim(kind: str, obs_dim: int, goal_dim: int, layout: ObservationLayout | None, camera: bool = True) -> int:

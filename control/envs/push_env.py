@@ -87,6 +87,13 @@ class PushEnvConfig:
     visibility_reward: float = 0.0
     """Added on every step where the detector detects the cube; the paper's option is 0.25
     (training only)."""
+    estimate_reward: float = 0.0
+    """Ours, an information reward: added on every step, this x how much the step brought the estimate ô closer to
+    the true cube, in metres (``info['estimate_gain']`` = error before the step - error after it). Shaping on the
+    potential -|ô - cube| (Ng, Harada & Russell 1999): a look that finds a hidden cube, or a memory that follows a
+    pushed one, is paid at once, a stale estimate's growing error costs, and over an episode the terms add up to
+    the first error minus the last, so looking away and back again earns nothing. 0: none, the paper (training
+    only)."""
     lift_plane_height_m: float = 0.03
     """Box centres are lifted to the plane this high above the table top. Ours: the cube's
     mid-height. docs/spec.md's 4 cm (1 cm above the centre, the original) biases every estimate
@@ -107,8 +114,8 @@ class PushEnvConfig:
                               f"{self.memory_push_gain}")
         if not self.success_radius_m > 0:
             raise ConfigError(f"success_radius_m must be > 0, got {self.success_radius_m}")
-        if not np.isfinite(self.step_reward) or not np.isfinite(self.visibility_reward):
-            raise ConfigError("step_reward and visibility_reward must be finite")
+        if not all(np.isfinite(v) for v in (self.step_reward, self.visibility_reward, self.estimate_reward)):
+            raise ConfigError("step_reward, visibility_reward and estimate_reward must be finite")
         if not 0 <= self.lift_plane_height_m < self.world.camera_height_m:
             raise ConfigError(
                 f"lift_plane_height_m must be in [0, camera height {self.world.camera_height_m}), got {self.lift_plane_height_m}"
@@ -185,6 +192,7 @@ class OccludedPushEnv(gym.Env):
         self._since_detection = self.config.max_episode_steps
         self._last_gripper = np.zeros(2)
         self._last_info: dict[str, Any] = {}
+        self._estimate_error: float | None = None
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -198,6 +206,7 @@ class OccludedPushEnv(gym.Env):
         self._estimate = None
         self._since_detection = self.config.max_episode_steps
         self._last_gripper = self.world.gripper_xy.copy()
+        self._estimate_error = None
         obs, info = self._observe(np.zeros(2))
         return obs, info
 
@@ -232,12 +241,29 @@ class OccludedPushEnv(gym.Env):
 
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
         """step_reward unless within success_radius_m (then 0), plus visibility_reward where
-        ``info['detected']``. Batched: goals (..., 2) and info a dict of arrays or a sequence of dicts."""
+        ``info['detected']`` and estimate_reward x ``info['estimate_gain']``. Batched: goals (..., 2) and info a dict
+        of arrays or a sequence of dicts."""
         success = self._distance(achieved_goal, desired_goal) < self.config.success_radius_m
         reward = np.where(success, 0.0, self.config.step_reward)
         if self.config.visibility_reward:
             reward = reward + self.config.visibility_reward * _info_field(info, "detected", np.shape(success))
+        if self.config.estimate_reward:
+            reward = reward + self.config.estimate_reward * _info_field(info, "estimate_gain", np.shape(success))
         return reward
+
+    @property
+    def reward_info_keys(self) -> tuple[str, ...]:
+        """The info fields compute_reward reads (HER relabelling stores them with each step)."""
+        return (("detected",) if self.config.visibility_reward else ()) + \
+               (("estimate_gain",) if self.config.estimate_reward else ())
+
+    def reward_range_per_episode(self) -> tuple[float, float]:
+        """Bounds on what the reward terms beside step_reward can add to a discounted return: visibility_reward on
+        every step, and the estimate terms' telescoping sum, within +- the table's diagonal (the estimate and the
+        cube both lie on it) x estimate_reward."""
+        low, high = self._table_bounds()
+        reach = abs(self.config.estimate_reward) * float(np.linalg.norm(high - low))
+        return -reach, reach
 
     def compute_terminated(self, achieved_goal, desired_goal, info) -> np.ndarray | bool:
         return self._distance(achieved_goal, desired_goal) < self.config.success_radius_m
@@ -308,8 +334,11 @@ class OccludedPushEnv(gym.Env):
             obs["privileged"] = np.array([*gripper, *cube, *self._estimate, *world.camera_xy, *slots,
                                           view.visible_fraction, self._since_detection / T, float(detected)],
                                          dtype=np.float32)
+        error = float(np.linalg.norm(self._estimate - cube))
+        gain, self._estimate_error = (0.0 if self._estimate_error is None else self._estimate_error - error), error
         info = {
             "is_success": bool(np.linalg.norm(cube - goal) < cfg.success_radius_m),
+            "estimate_gain": gain,
             "visible_fraction": float(view.visible_fraction),
             "detected": detected,
             "cube_xy": cube,
@@ -344,13 +373,13 @@ def _info_field(info, key: str, shape: tuple) -> np.ndarray:
     """``info[key]`` from a single info dict, a dict of arrays, or a sequence of dicts."""
     if isinstance(info, Mapping):
         if key not in info:
-            raise KeyError(f"compute_reward needs info['{key}'] when visibility_reward is on; pass the step's info")
+            raise KeyError(f"compute_reward needs info['{key}'] when its reward term is on; pass the step's info")
         value = np.asarray(info[key], dtype=np.float64)
     elif isinstance(info, (Sequence, np.ndarray)):
         try:
             value = np.array([i[key] for i in info], dtype=np.float64)
         except (KeyError, TypeError):
-            raise KeyError(f"compute_reward needs '{key}' in every info when visibility_reward is on") from None
+            raise KeyError(f"compute_reward needs '{key}' in every info when its reward term is on") from None
     else:
         raise TypeError(f"info must be a dict or a sequence of dicts, got {type(info).__name__}")
     return np.broadcast_to(value, shape)

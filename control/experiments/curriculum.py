@@ -42,13 +42,13 @@ def privileged_layout_of(env) -> PrivilegedLayout:
     """Where the privileged critic finds each part of the env's ``privileged`` observation."""
     f = list(env.unwrapped.privileged_fields)
     slots = [i for i, name in enumerate(f) if name.startswith("distractor")]
-    rest = f.index("visible_fraction")
+    rest, held = f.index("visible_fraction"), f.index("steps_since_detection")
     return PrivilegedLayout(gripper=(f.index("gripper_x"), f.index("gripper_y") + 1),
                             cube=(f.index("cube_x"), f.index("cube_y") + 1),
                             estimate=(f.index("cube_est_x"), f.index("cube_est_y") + 1),
                             camera=(f.index("camera_x"), f.index("camera_y") + 1),
                             distractors=(slots[0], slots[-1] + 1) if slots else (rest, rest),
-                            rest=(rest, len(f)))
+                            rest=(rest, held), memory=(held, len(f)))
 
 
 def _tuples(d: dict) -> dict:
@@ -128,14 +128,15 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
                         camera_override=stage.camera_override)
     ddpg_cfg = preset.state_ddpg if is_state else preset.ddpg
     loop_cfg = stage_loop_config(preset, stage, is_state, overrides)
-    vis = stage.env_kwargs.get("visibility_reward", 0.0)
-    ddpg_cfg = replace(ddpg_cfg, target_clip=(-1.0 / (1 - ddpg_cfg.gamma), vis / (1 - ddpg_cfg.gamma)))
-    her_cfg = replace(preset.her, info_keys=("detected",) if vis else ())
     env_kwargs = {**stage.env_kwargs, "detector": SimulatedDetector(detector or SimulatedDetectorParams())}
     if agent_cfg.critic == "privileged":
         env_kwargs["privileged_state"] = True
     make_env = functools.partial(gym.make, stage.env_id, **env_kwargs)
     reward_env = make_env().unwrapped
+    # TD targets clipped to what the stage's rewards can return; HER stores the info fields its rewards read
+    vis, (low, high) = reward_env.config.visibility_reward, reward_env.reward_range_per_episode()
+    ddpg_cfg = replace(ddpg_cfg, target_clip=(-1.0 / (1 - ddpg_cfg.gamma) + low, vis / (1 - ddpg_cfg.gamma) + high))
+    her_cfg = replace(preset.her, info_keys=reward_env.reward_info_keys)
     space = reward_env.observation_space
     image_shape = tuple(space["image"].shape) if "image" in space.spaces else None
     agent = make_agent(agent_cfg, ddpg_cfg, reward_env, seed=seed, device=device)

@@ -59,6 +59,10 @@ ROW_NAMES = {
 }
 
 
+#: EvalConfig.camera: the policy's own eye (None), or one put in its place at evaluation.
+EVAL_CAMERAS = (None, "random", "static")
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     episodes: int = 100
@@ -73,8 +77,15 @@ class EvalConfig:
     """GIFs of the first episodes with the real detector."""
     video_scale: int = 4
     """The 64x64 policy view is shown this many times larger."""
+    camera: str | None = None
+    """None: each policy moves the camera as it was trained to. 'random' or 'static': the eye replaced at evaluation,
+    the same hand with another eye (the env moves the camera uniformly at random, or holds it, whatever the policy's
+    camera head says), which asks whether a learned eye does better than chance for the hand it was trained with.
+    The default folder of such evaluations is <root>/eval-<camera>-camera."""
 
     def __post_init__(self) -> None:
+        if self.camera not in EVAL_CAMERAS:
+            raise ValueError(f"eval.camera must be null (the policy's own eye), random or static, got {self.camera!r}")
         if self.episodes < 1:
             raise ValueError("episodes must be >= 1")
         if self.videos < 0 or self.video_scale < 1:
@@ -221,7 +232,8 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
     results, observation = {}, policy_observation_kwargs(checkpoint)
     for mode, det in detectors.items():
         recorder = RecordingDetector(det)
-        env = gym.make(EVAL_ENV_ID, detector=recorder, **observation)  # what the policy observed in training
+        eye = {"camera_mode": cfg.camera} if cfg.camera else {}  # another eye in the policy's place
+        env = gym.make(EVAL_ENV_ID, detector=recorder, **observation, **eye)  # what the policy observed in training
         agent, record = load_policy(checkpoint, env, device=device)
         t0 = time.time()
         episodes = []
@@ -274,13 +286,15 @@ def aggregate(evals: list[dict]) -> dict:
     return out
 
 
-def table_markdown(agg: dict, episodes: int) -> str:
+def table_markdown(agg: dict, episodes: int, camera: str | None = None) -> str:
+    """``camera``: EvalConfig.camera, said in the table's first line where the policies' eye was replaced."""
     def cell(m):
         if m is None:
             return "-"
         return f"{100 * m['mean']:.1f}" + (f" ± {100 * m['se']:.1f}" if m["se"] is not None else "")
 
-    lines = [f"Success (%) in distractor scenes, {episodes} episodes per policy, mean ± standard error over seeds.",
+    eye = f", every policy's camera replaced by a {camera} one at evaluation" if camera else ""
+    lines = [f"Success (%) in distractor scenes{eye}, {episodes} episodes per policy, mean ± standard error over seeds.",
              "",
              "| Method | seeds | real detector | simulated p(v) | calibrated simulated | paper (real detector, 5 seeds) |",
              "|---|---|---|---|---|---|"]
@@ -308,6 +322,11 @@ def same_evaluation(a: dict, b: dict) -> bool:
     return numbers(a) == numbers(b)
 
 
+def default_eval_root(root: Path, cfg: EvalConfig) -> Path:
+    """Where a preset's evaluations go by default: <root>/eval, or <root>/eval-<camera>-camera for another eye."""
+    return Path(root) / ("eval" if cfg.camera is None else f"eval-{cfg.camera}-camera")
+
+
 def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int], cfg: EvalConfig, *,
                   detector_path: Path | None = None, out_root: Path | None = None, tag: str = "",
                   log: Callable[[str], None] = print, progress: Callable | None = None, device: str = "auto") -> dict:
@@ -318,7 +337,7 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
     real detector and the policies compute ('auto': CUDA when torch sees a GPU). Returns the rows."""
     from control.agents.train import load_checkpoint
 
-    out_root = Path(out_root) if out_root is not None else Path(root) / "eval"
+    out_root = Path(out_root) if out_root is not None else default_eval_root(root, cfg)
     detector_path = Path(detector_path) if detector_path is not None else Path(root) / "detector" / "last.pt"
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
@@ -356,7 +375,7 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
     evals = [e for p, e in found.items() if p not in other]
     agg = aggregate(evals)
     write_json(out_root / "table1.json", {"settings": settings, "rows": agg}, indent=1)
-    write_text(out_root / "table1.md", table_markdown(agg, cfg.episodes))
+    write_text(out_root / "table1.md", table_markdown(agg, cfg.episodes, cfg.camera))
     write_eye_table(evals, out_root, settings)
     return agg
 

@@ -39,6 +39,12 @@ def _chain(active: bool, distractor_kwargs: dict | None = None, every: dict | No
 MEMORY = {"memory": "filter"}
 
 
+#: Ours, an information reward (PushEnvConfig.estimate_reward, per metre the estimate comes closer to the cube) in the
+#: distractor stage, where the cube hides: a re-detection of a 10 cm stale estimate earns 0.5, twice the visibility
+#: reward's 0.25 per detected step.
+ESTIMATE_REWARD = {"estimate_reward": 5.0}
+
+
 #: variant -> (architecture, curriculum). docs/spec.md "Variants to run".
 VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     "cam-static": ("cam-static", _chain(False)),
@@ -63,6 +69,8 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     "cam-active-abstr-mem": ("cam-active-abstr", _chain(True, every=MEMORY)),
     "cam-random-mem": ("cam-random", _chain(False, every=MEMORY)),
     "cam-static-mem": ("cam-static", _chain(False, every=MEMORY)),
+    # ours: the memory and the information reward (ESTIMATE_REWARD); its first two stages are cam-active-abstr-mem's
+    "cam-active-abstr-mem-info": ("cam-active-abstr", _chain(True, ESTIMATE_REWARD, every=MEMORY)),
     # the learner's proof: true cube xy observed, no image (beyond the paper)
     "state": ("state", (Stage("state", "control.envs:OccludedPushState-v0"),)),
 }
@@ -91,4 +99,4 @@ TABLE1 = ("cam-active-abstr", "cam-active-abstr-vis", "cam-active-full", "cam-ra
 #: (MEMORY_VARIANTS are evaluated too, `control.experiments.paper`.)
 EVALUATED = TABLE1 + ("cam-active-abstr-scratch", "cam-active-abstr-randpre")
 #: Ours: the camera policies with memory, evaluated like Table 1's (rows below the paper's).
-MEMORY_VARIANTS = ("cam-active-abstr-mem", "cam-random-mem", "cam-static-mem")
+MEMORY_VARIANTS = ("cam-active-abstr-mem", "cam-random-mem", "cam-static-mem", "cam-active-abstr-mem-info")

@@ -329,6 +329,49 @@ def test_visibility_reward_is_added_when_detected():
     e.close()
 
 
+def test_the_estimate_reward_pays_what_a_step_brings_the_estimate_closer_and_sums_to_first_minus_last_error():
+    """PushEnvConfig.estimate_reward: each step's term is estimate_reward x (error before - error after); over an
+    episode the terms telescope; a detection that replaces a stale estimate is paid, a missed push costs; HER's
+    recomputation from the stored info gives the step's reward."""
+    k = 5.0
+    e = OccludedPushEnv(with_distractors=True, estimate_reward=k, memory="age", render_images=False)
+    assert e.reward_info_keys == ("estimate_gain",)
+    low, high = e.reward_range_per_episode()
+    assert low < 0 < high and high == pytest.approx(-low)
+    rng = np.random.default_rng(3)
+    paid_detection = costly_miss = 0
+    for seed in range(6):
+        obs, info = e.reset(seed=seed)
+        error = lambda o: float(np.linalg.norm(o["observation"][2:4] - o["achieved_goal"]))  # noqa: E731
+        first, gains, stale = error(obs), [], obs["observation"][-1] > 0
+        assert info["estimate_gain"] == 0.0
+        for _ in range(20):
+            before = error(obs)
+            obs, r, term, trunc, info = e.step(rng.uniform(-1, 1, 4))
+            assert info["estimate_gain"] == pytest.approx(before - error(obs), abs=1e-6)
+            base = 0.0 if term else -1.0
+            assert r == pytest.approx(base + k * info["estimate_gain"])
+            assert float(e.compute_reward(obs["achieved_goal"], obs["desired_goal"], {"estimate_gain": np.array(
+                info["estimate_gain"])})) == pytest.approx(r)
+            paid_detection += info["detected"] and stale and info["estimate_gain"] > 0
+            costly_miss += (not info["detected"]) and info["estimate_gain"] < 0
+            stale = not info["detected"]
+            gains.append(info["estimate_gain"])
+            if term or trunc:
+                break
+        assert sum(gains) == pytest.approx(first - error(obs), abs=1e-5)
+        assert abs(sum(gains)) <= high / k
+    assert paid_detection > 0 and costly_miss > 0
+    with pytest.raises(KeyError, match="estimate_gain"):
+        e.compute_reward(obs["achieved_goal"], obs["desired_goal"], {})
+    e.close()
+    plain = OccludedPushEnv(visibility_reward=0.25)
+    assert plain.reward_info_keys == ("detected",) and plain.reward_range_per_episode() == (0.0, 0.0)
+    plain.close()
+    with pytest.raises(ConfigError, match="estimate_reward"):
+        OccludedPushEnv(estimate_reward=float("nan"))
+
+
 def test_state_only_setting_observes_the_true_cube_and_no_image():
     e = gym.make("OccludedPushState-v0").unwrapped
     check_env(e, skip_render_check=True)

@@ -106,6 +106,49 @@ def test_privileged_critic_reads_simulator_truth_and_no_image():
         DDPGAgent(AgentConfig(critic="privileged"), DDPGConfig(), 7, 2, 4, ObservationLayout(), (64, 64, 3))
 
 
+def test_a_critic_without_the_actors_memory_reads_truth_alone():
+    """AgentConfig.critic_memory=False: the critic's value does not move with the actor's estimate, its age or this
+    step's flag, and does move with them under the default (state and memory); the env's layout puts them last."""
+    import gymnasium as gym
+
+    from control.agents import PrivilegedLayout
+    from control.agents.networks import privileged_features
+    from control.experiments.curriculum import privileged_layout_of
+
+    layout = PrivilegedLayout(gripper=(0, 2), cube=(2, 4), estimate=(4, 6), camera=(6, 8), distractors=(8, 14),
+                              rest=(14, 15), memory=(15, 17))
+    rng = np.random.default_rng(0)
+    priv = rng.uniform(-1, 1, (64, 17)).astype(np.float32)
+    goal = torch.as_tensor(rng.uniform(-1, 1, (64, 2)).astype(np.float32))
+    other = priv.copy()
+    other[:, 4:6] += 0.3  # another estimate
+    other[:, 15:17] = 1.0 - other[:, 15:17]  # another age and flag
+    truth = lambda p: privileged_features(torch.as_tensor(p), goal, layout, memory=False)  # noqa: E731
+    both = lambda p: privileged_features(torch.as_tensor(p), goal, layout)  # noqa: E731
+    assert torch.equal(truth(priv), truth(other)) and not torch.equal(both(priv), both(other))
+    assert both(priv).shape[-1] - truth(priv).shape[-1] == 4
+    # the default's order is the one before the memory range existed (checkpoints keep their critic's inputs)
+    whole = PrivilegedLayout(gripper=(0, 2), cube=(2, 4), estimate=(4, 6), camera=(6, 8), distractors=(8, 14),
+                             rest=(14, 17))
+    assert torch.equal(both(priv), privileged_features(torch.as_tensor(priv), goal, whole))
+    cfg = AgentConfig(architecture="cam-active-abstr", critic="privileged", critic_memory=False)
+    agent = DDPGAgent(cfg, DDPGConfig(), 7, 2, 4, ObservationLayout(), (64, 64, 3), seed=0,
+                      privileged_layout=layout, privileged_dim=17)
+    agent.update_normalizers(np.zeros((64, 7), np.float32), goal.numpy(), priv)
+    act = torch.as_tensor(rng.uniform(-1, 1, (64, 4)).astype(np.float32))
+    with torch.no_grad():
+        q = lambda p: agent.critic(agent._critic_vec(p, goal.numpy()), None, act)  # noqa: E731
+        assert torch.equal(q(priv), q(other))
+    with pytest.raises(AgentConfigError, match="critic_memory"):
+        AgentConfig(critic_memory=False)
+    env = gym.make("control.envs:OccludedPushDistractors-v0", privileged_state=True, render_images=False)
+    f = env.unwrapped.privileged_fields
+    lay = privileged_layout_of(env)
+    assert [f[i] for i in range(*lay.memory)] == ["steps_since_detection", "detected"]
+    assert [f[i] for i in range(*lay.estimate)] == ["cube_est_x", "cube_est_y"]
+    env.close()
+
+
 def test_checkpoint_of_another_architecture_is_refused():
     a, b = _agent("cam-active-abstr"), _agent("cam-active-full")
     with pytest.raises(AgentConfigError, match="another agent"):

@@ -127,6 +127,31 @@ def test_a_memory_variant_reads_the_estimates_age_and_is_evaluated_in_an_env_tha
         load_policy(ck, gym.make(ev.EVAL_ENV_ID))
 
 
+def test_a_stage_with_reward_terms_clips_its_targets_to_them_and_stores_what_they_read(tmp_path):
+    """build_stage: the TD targets' clip spans what the stage's rewards can return (the information reward's
+    telescoping sum on both sides, the visibility reward above), and HER stores the info fields they read; the
+    information variant's first stages are the memory variant's (one run trains both)."""
+    from control.experiments.variants import shared_stages
+
+    preset, gamma = PRESET_CONFIGS["smoke"], PRESET_CONFIGS["smoke"].ddpg.gamma
+    built = {}
+    for variant in ("cam-active-abstr-mem", "cam-active-abstr-mem-info", "cam-active-abstr-vis"):
+        stage = VARIANTS[variant][1][-1]
+        trainer, record = build_stage(variant, stage, preset, 0, tmp_path / variant, {})
+        built[variant] = (record["ddpg"]["target_clip"], list(record["her"]["info_keys"]), trainer)
+    (lo, hi), keys, _ = built["cam-active-abstr-mem"]
+    assert (lo, hi) == (-1.0 / (1 - gamma), 0.0) and keys == []
+    (lo, hi), keys, trainer = built["cam-active-abstr-mem-info"]
+    env = trainer.make_env()
+    reach = env.unwrapped.reward_range_per_episode()[1]
+    env.close()
+    assert reach > 0 and lo == pytest.approx(-1.0 / (1 - gamma) - reach) and hi == pytest.approx(reach)
+    assert keys == ["estimate_gain"] and trainer.replay.info.keys() == {"estimate_gain"}
+    (lo, hi), keys, _ = built["cam-active-abstr-vis"]
+    assert hi == pytest.approx(0.25 / (1 - gamma)) and keys == ["detected"]
+    assert shared_stages("cam-active-abstr-mem-info", "cam-active-abstr-mem") == 2
+
+
 def test_a_stage_where_nothing_reads_the_image_renders_none_and_trains_the_same(tmp_path):
     import torch
 

@@ -45,6 +45,28 @@ def test_the_eye_record_measures_the_cameras_moves(tmp_path):
     assert e["camera_displacement_m"] <= w.camera_max_travel_m * np.sqrt(2) + 1e-6
 
 
+def test_another_eye_at_evaluation_moves_the_camera_its_way_whatever_the_policy_says(tmp_path):
+    """EvalConfig.camera: 'static' holds a random-camera policy's camera, 'random' moves a still one's, the same
+    scenes each time (deterministic), the policy's own camera otherwise; such evaluations go to their own folder and
+    their table says whose eye it was."""
+    quiet = lambda *a: None  # noqa: E731
+    det = {"simulated": ev.SimulatedDetector()}
+    travel = lambda r: [e["camera_travel_m"] for e in r["results"]["simulated"]["episodes"]]  # noqa: E731
+    own, held, moved = (ev.EvalConfig(episodes=2, videos=0, camera=c) for c in (None, "static", "random"))
+    rand_ck, still_ck = checkpoint(tmp_path, "cam-random"), checkpoint(tmp_path, "cam-static")
+    assert all(t > 0 for t in travel(ev.evaluate_policy(rand_ck, det, own, tmp_path / "a", log=quiet)))
+    assert travel(ev.evaluate_policy(rand_ck, det, held, tmp_path / "b", log=quiet)) == [0.0, 0.0]
+    assert travel(ev.evaluate_policy(still_ck, det, own, tmp_path / "c", log=quiet)) == [0.0, 0.0]
+    first, second = (ev.evaluate_policy(still_ck, det, moved, tmp_path / f"d{k}", log=quiet) for k in range(2))
+    episodes = lambda r: r["results"]["simulated"]["episodes"]  # noqa: E731
+    assert all(t > 0 for t in travel(first)) and episodes(first) == episodes(second)
+    assert ev.default_eval_root(tmp_path, moved) == tmp_path / "eval-random-camera"
+    assert ev.default_eval_root(tmp_path, own) == tmp_path / "eval"
+    assert "camera replaced by a random one" in ev.table_markdown({}, 2, "random")
+    with pytest.raises(ValueError, match="eval.camera"):
+        ev.EvalConfig(camera="wobbly")
+
+
 def _eval(variant, seed, real, sim):
     return {"policy": {"variant": variant, "seed": seed, "env_steps": 100},
             "results": {"real": {"summary": {"success_rate": real}}, "simulated": {"summary": {"success_rate": sim}}}}
