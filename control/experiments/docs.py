@@ -71,8 +71,9 @@ def table1_block(folder: Path) -> str:
     if "rows" not in table:
         raise DocsError(f"{folder / 'table1.json'}: no 'rows'; it is not a Table-1 file of "
                         f"`make eval-real-detector` / `make paper`")
-    episodes = table.get("settings", {}).get("eval", {}).get("episodes", "?")
-    return table_markdown(table["rows"], episodes) + "\n" + _settings_line(table) + "\n"
+    evaluated = table.get("settings", {}).get("eval", {})
+    return (table_markdown(table["rows"], evaluated.get("episodes", "?"), evaluated.get("camera"))
+            + "\n" + _settings_line(table) + "\n")
 
 
 def claims_block(folder: Path) -> str:

@@ -56,6 +56,10 @@ ROW_NAMES = {
     "cam-active-full": "active full",
     "cam-random": "random camera",
     "cam-static": "static",
+    "cam-active-abstr-mem": "active + abstr, memory (ours)",
+    "cam-random-mem": "random camera, memory (ours)",
+    "cam-static-mem": "static, memory (ours)",
+    "cam-active-abstr-mem-info": "active + abstr, memory + information reward (ours)",
 }
 
 
@@ -314,10 +318,15 @@ PRESENTATION_FIELDS = ("videos", "video_scale")
 
 
 def same_evaluation(a: dict, b: dict) -> bool:
-    """Do two evaluations' ``settings`` give the same numbers: the same detector, threshold, calibration, episodes
-    and scenes, whatever number of videos each wrote (PRESENTATION_FIELDS)."""
+    """Do two evaluations' ``settings`` give the same numbers: the same detector, threshold, calibration, episodes,
+    scenes and eye, whatever number of videos each wrote (PRESENTATION_FIELDS). An EvalConfig field that a record
+    predates reads as its default (an evaluation written before ``camera`` existed is one of the policy's own eye)."""
+    defaults = asdict(EvalConfig())
+
     def numbers(s: dict) -> dict:
-        return {**s, "eval": {k: v for k, v in s.get("eval", {}).items() if k not in PRESENTATION_FIELDS}}
+        given = s.get("eval", {})
+        return {**s, "eval": {k: given[k] if k in given else defaults[k] for k in {*defaults, *given}
+                              if k not in PRESENTATION_FIELDS}}
 
     return numbers(a) == numbers(b)
 
@@ -420,7 +429,7 @@ def tabled_evaluations(out_root: Path) -> dict[Path, dict]:
     if not table.exists():
         return found
     settings = json.loads(table.read_text())["settings"]
-    return {p: e for p, e in found.items() if e["settings"] == settings}
+    return {p: e for p, e in found.items() if same_evaluation(e["settings"], settings)}
 
 
 def report(out_root: Path) -> str:

@@ -44,6 +44,19 @@ def test_a_changed_result_makes_the_pages_stale_until_they_are_written_again(tmp
     assert "12.3" in (repo / "README.md").read_text() and "12.3" in (repo / docs.RESULTS_PAGE).read_text()
 
 
+def test_a_table_of_another_eye_says_so_on_the_results_page(tmp_path):
+    """A table1.json written with eval.camera=random reads on docs/results.md as what it is, not as the policies' own."""
+    repo = _mini_repo(tmp_path)
+    other = repo / "results" / "cpu" / "swap" / "eval-random-camera"
+    other.mkdir(parents=True)
+    table = json.loads((repo / docs.HEADLINE / "table1.json").read_text())
+    table["settings"]["eval"]["camera"] = "random"
+    (other / "table1.json").write_text(json.dumps(table))
+    docs.write_pages(repo)
+    page = (repo / docs.RESULTS_PAGE).read_text()
+    assert page.count("camera replaced by a random one") == 1
+
+
 def test_readme_blocks_replace_only_what_is_between_their_markers(tmp_path):
     repo = _mini_repo(tmp_path)
     docs.write_pages(repo)

@@ -214,3 +214,6 @@ def test_asking_for_other_videos_does_not_evaluate_again_and_every_evaluation_na
                      log=lines.append, device="cpu")
     assert not any("already evaluated" in x for x in lines)  # more episodes do
     assert not ev.same_evaluation({"eval": {"episodes": 1, "videos": 0}}, {"eval": {"episodes": 2, "videos": 0}})
+    # a record written before the eye could be replaced is one of the policy's own eye, not of a random one
+    assert ev.same_evaluation({"eval": {"episodes": 1}}, {"eval": {"episodes": 1, "camera": None}})
+    assert not ev.same_evaluation({"eval": {"episodes": 1}}, {"eval": {"episodes": 1, "camera": "random"}})
