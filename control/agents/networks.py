@@ -52,14 +52,12 @@ def privileged_features(state: torch.Tensor, goal: torch.Tensor, layout: Privile
     d = d.reshape(*d.shape[:-1], -1, 3)
     present = d[..., :1]
     d_rel = torch.cat([present, present * (d[..., 1:] - cube.unsqueeze(-2))], dim=-1).flatten(-2)
-    if not memory:
-        if layout.memory is None:
-            raise ValueError("privileged_features(memory=False) needs the layout's memory range")
-        return torch.cat([part(layout.gripper) - cube, goal - cube, part(layout.camera) - cube, d_rel,
-                          part(layout.rest)], dim=-1)
-    held = [part(layout.memory)] if layout.memory is not None else []
-    return torch.cat([part(layout.gripper) - cube, goal - cube, part(layout.estimate) - cube,
-                      part(layout.camera) - cube, d_rel, part(layout.rest), *held], dim=-1)
+    if not memory and layout.memory is None:
+        raise ValueError("privileged_features(memory=False) needs the layout's memory range")
+    estimate = [part(layout.estimate) - cube] if memory else []
+    held = [part(layout.memory)] if memory and layout.memory is not None else []
+    return torch.cat([part(layout.gripper) - cube, goal - cube, *estimate, part(layout.camera) - cube, d_rel,
+                      part(layout.rest), *held], dim=-1)
 
 
 def feature_dim(kind: str, obs_dim: int, goal_dim: int, layout: ObservationLayout | None, camera: bool = True) -> int:

@@ -258,9 +258,9 @@ class OccludedPushEnv(gym.Env):
                (("estimate_gain",) if self.config.estimate_reward else ())
 
     def reward_range_per_episode(self) -> tuple[float, float]:
-        """Bounds on what the reward terms beside step_reward can add to a discounted return: visibility_reward on
-        every step, and the estimate terms' telescoping sum, within +- the table's diagonal (the estimate and the
-        cube both lie on it) x estimate_reward."""
+        """Bounds on what the estimate_reward terms can add to a return: their telescoping sum lies within +- the
+        table's diagonal (the estimate and the cube both lie on it) x estimate_reward. (visibility_reward's
+        bound depends on the discount: build_stage adds it to the TD clip.)"""
         low, high = self._table_bounds()
         reach = abs(self.config.estimate_reward) * float(np.linalg.norm(high - low))
         return -reach, reach
