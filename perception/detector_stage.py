@@ -58,9 +58,12 @@ class DetectorPreset:
 #: localises as well)
 LEAN = dict(box_batch_size_per_image=32, rpn_post_nms_top_n_train=100, fpn_channels=64)
 DETECTOR_PRESETS = {
+    # 120 iterations (~1 min on 2 cores), enough for this detector to fire on the smoke scenes (120 iterations
+    # of 20 passes over the 48 images: detection rate 0.36 on the 16 validation images at 0.5, 6 iterations: 0),
+    # so that the smoke chain's real-detector evaluation runs with a detector that detects (`make smoke --check`)
     "smoke": DetectorPreset(
         DetectorModelConfig(backbone="resnet18", input_scale=1, box_head_dim=128, **LEAN),
-        TrainConfig(epochs=2, batch_size=8, iters_per_epoch=3, warmup_iters=2),
+        TrainConfig(epochs=2, batch_size=8, iters_per_epoch=60, warmup_iters=10),
         score_threshold=0.5, dataset_preset="smoke"),
     # ResNet-18 FPN from scratch at 2x (128 px), a narrow FPN and box head, AdamW + cosine, 3 epochs (1,500
     # iterations; 0.8 s each on 2 cores): 2 epochs cost the policies in the loop 2.2 points of success with the

@@ -153,6 +153,11 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
             r = result["results"][mode]
             if len(r["episodes"]) != r["summary"]["episodes"] or not 0 <= r["summary"]["success_rate"] <= 1:
                 raise ProductError(f"{eval_path}: malformed {mode} results")
+        fired = result["results"]["real"]["summary"]["detection_rate"]
+    # a real-detector evaluation whose detector never fires exercises none of the detector-to-policy path
+    if not fired > 0:
+        raise ProductError(f"{eval_path}: the real detector detected the cube on no step of the evaluation "
+                           f"(detection rate {fired}): {det} fires on nothing at score threshold {threshold}")
     gif_path = need(ev / "episode000_real.gif")
     with loading(gif_path, "reading"):
         n_frames = getattr(Image.open(gif_path), "n_frames", 1)

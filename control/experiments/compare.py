@@ -28,7 +28,7 @@ import numpy as np
 
 from control.experiments.claims import welch
 from control.experiments.evaluation import PAPER_TABLE1
-from control.experiments.stats import PairingError, episodes_by_scene
+from control.experiments.stats import PairingError, episodes_by_scene, same_policies_test
 
 
 def paired_bootstrap(diffs, resamples: int = 10_000, level: float = 0.95, seed: int = 0) -> tuple[float, float]:
@@ -128,9 +128,20 @@ def _paired_line(what: str, base: np.ndarray, other: np.ndarray, base_label: str
             f"won/lost {int((d > 0).sum())}/{int((d < 0).sum())}")
 
 
+def _policies_line(run: str, pairs: list[PolicyPair], base_label: str, other_label: str) -> str:
+    """The difference over the policies (seeds) of ``run``, each paired with itself: `same_policies_test`."""
+    t = same_policies_test(np.stack([p.other for p in pairs]), np.stack([p.base for p in pairs]))
+    lo, hi = t["ci"]
+    return (f"{run}, over its {len(pairs)} policies (seeds): {other_label} - {base_label} {t['diff']:+.3f} "
+            f"[{lo:+.3f}, {hi:+.3f}] (95 % paired t over the policies, {t['df']} df, floored at the episodes' noise); "
+            f"per policy {' '.join(f'{d:+.2f}' for d in t['per_policy'])}")
+
+
 def paired_report(study: PairedStudy, base_label: str = "final", other_label: str = "snapshot") -> str:
     """The study as text: a line per policy (success, detection rate, estimate error, episodes won and lost by
-    the other), a paired line per run where the other folder has more runs than cam-active-abstr alone, one
+    the other), a paired line per run where the other folder has more runs than cam-active-abstr alone, a line
+    per run of two or more policies that generalises over them (`same_policies_test`: the seed-to-seed spread of
+    the effect is in its interval, which the episodes' bootstrap leaves out), one
     over Table 1's variants where there are others too, and one over all episodes; the differences are other
     minus base."""
     runs = sorted({p.run for p in study.pairs} | {r for r, _ in study.unpaired})
@@ -154,6 +165,8 @@ def paired_report(study: PairedStudy, base_label: str = "final", other_label: st
             mine.append(p)
         if named and mine:
             lines.append(_paired_line(f"{run}, all", *_joined(mine), base_label, other_label))
+        if len(mine) >= 2 and len({len(p.base) for p in mine}) == 1:
+            lines.append(_policies_line(run, mine, base_label, other_label))
         table1 += mine if run in PAPER_TABLE1 else []
     if named and 0 < len(table1) < len(study.pairs):  # the Table-1 variants alone (not the extra runs such as from-scratch)
         lines.append(_paired_line("Table-1 variants, all", *_joined(table1), base_label, other_label))

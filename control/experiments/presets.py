@@ -230,9 +230,24 @@ def _check_stage_loop(stage_loop) -> None:
 
 def stage_loop_config(preset: RLPreset, stage: Stage, is_state: bool = False, overrides: dict | None = None) -> LoopConfig:
     """The LoopConfig one stage trains with: the preset's loop (state_loop for the state learner), the
-    finetune epochs for a later stage, then the stage's ``stage_loop`` entry, then ``overrides``."""
+    finetune epochs for a later stage, then the stage's ``stage_loop`` entry, then ``overrides``. A stage with a
+    ``budget_of`` trains the epochs that collect as many env steps as that variant's whole curriculum (rounded
+    up to whole epochs; its stage_loop entry's other fields apply), unless ``overrides`` (a run's ``--epochs``)
+    name its epochs outright."""
     loop_cfg = preset.state_loop if is_state else preset.loop
     if stage.finetune:
         loop_cfg = replace(loop_cfg, epochs=preset.finetune_epochs)
-    return replace(loop_cfg, **{**preset.stage_loop.get(stage.name, {}), **(overrides or {})})
+    loop_cfg = replace(loop_cfg, **{**preset.stage_loop.get(stage.name, {}), **(overrides or {})})
+    if stage.budget_of and "epochs" not in (overrides or {}):
+        others = {k: v for k, v in (overrides or {}).items() if k != "epochs"}
+        episodes = sum(training_episodes(stage_loop_config(preset, s, is_state, others))
+                       for s in VARIANTS[stage.budget_of][1])
+        loop_cfg = replace(loop_cfg, epochs=-(-episodes // training_episodes(replace(loop_cfg, epochs=1))))
+    return loop_cfg
+
+
+def training_episodes(loop_cfg: LoopConfig) -> int:
+    """The training episodes a stage of ``loop_cfg`` collects, epochs x cycles x episodes per cycle (the per-epoch
+    evaluation's not counted); every stage's episodes have the same length, so env steps are proportional."""
+    return loop_cfg.epochs * loop_cfg.cycles_per_epoch * loop_cfg.episodes_per_cycle
 

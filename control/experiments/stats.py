@@ -23,6 +23,9 @@ error, with the Satterthwaite degrees of freedom of the three parts (so two or t
 they need). `seeds_needed` says how many seeds per run the observed difference would need for the interval to
 exclude the threshold, at the same scenes: the seed part shrinks as 1 / n, the scene part does not.
 
+`same_policies_test` is its counterpart for one run's policies under two conditions (each policy paired with itself,
+e.g. its own camera and a random one): a paired t over the policies.
+
 The verdict words and their rule are `control.experiments.claims.verdict`'s. The test holds its level on
 synthetic data with no effect and finds a known effect as often as its power says
 (tests/control/experiments/test_stats.py).
@@ -88,6 +91,34 @@ def two_level_test(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> dict:
     q = float(stats.t.ppf(0.5 + level / 2, df))
     return {"diff": diff, "ci": [diff - q * se, diff + q * se], "p_greater": float(stats.t.sf(diff / se, df)),
             "se": se, "df": df if math.isfinite(df) else None, **parts}
+
+
+def same_policies_test(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> dict:
+    """The difference of ``a`` and ``b``, each (policies, scenes) over the same scenes, where row s of both is the
+    *same* policy under two conditions (e.g. its own camera and a random one): the policies pair too, so their
+    spread cancels from the difference, and what is left to generalise over is how much the effect varies from
+    one policy to the next. A paired t over the policies' mean differences d_s (n - 1 degrees of freedom), its
+    variance never below the episodes' own noise (the mean over policies of Var_j(d_sj) / J), so that policies that
+    happen to agree do not make a certain difference. Returns diff, ci, p_greater, se, df and per_policy (the d_s).
+    `two_level_test` is the test for two runs whose policies are different ones."""
+    from scipy import stats
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.ndim != 2 or a.shape != b.shape:
+        raise ValueError(f"a and b must be (policies, scenes) matrices of the same policies and scenes, got {a.shape} "
+                         f"and {b.shape}")
+    (n, J) = a.shape
+    if n < 2 or J < 2:
+        raise ValueError(f"a test over policies needs >= 2 policies and >= 2 scenes, got {n} and {J}")
+    d = (a - b).mean(axis=1)
+    var = max(float(d.var(ddof=1)), float(np.mean((a - b).var(axis=1, ddof=1))) / J)
+    diff, se, df = float(d.mean()), math.sqrt(var / n), n - 1
+    if se == 0:
+        return {"diff": diff, "ci": [diff, diff], "p_greater": 0.0 if diff > 0 else 1.0, "se": 0.0, "df": df,
+                "per_policy": d.tolist()}
+    q = float(stats.t.ppf(0.5 + level / 2, df))
+    return {"diff": diff, "ci": [diff - q * se, diff + q * se], "p_greater": float(stats.t.sf(diff / se, df)),
+            "se": se, "df": df, "per_policy": d.tolist()}
 
 
 def seeds_needed(test: dict, threshold: float = 0.0, level: float = 0.95) -> int | None:

@@ -18,6 +18,10 @@ class Stage:
     """The stage's AgentConfig.camera_override (None: the architecture's camera policy)."""
     finetune: bool = False
     """A stage that starts from the previous stage's weights; it trains RLPreset.finetune_epochs."""
+    budget_of: str | None = None
+    """A variant whose whole curriculum's env steps this stage trains for, at whatever preset (its epochs
+    computed by `control.experiments.presets.stage_loop_config`): a baseline given the same experience as the
+    curriculum it is compared with. None: the preset's epochs."""
 
 
 def _chain(active: bool, distractor_kwargs: dict | None = None, every: dict | None = None) -> tuple[Stage, ...]:
@@ -64,7 +68,10 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     # Fig. 2a: the active camera without distractors from scratch (no static-camera pretraining), beside
     # cam-active-abstr's pretrained curve; like the two above, nothing reads a distractor stage of it
     "cam-active-abstr-nopretrain": ("cam-active-abstr", (Stage("active-nodistr", "control.envs:OccludedPush-v0"),)),
-    "cam-active-abstr-scratch": ("cam-active-abstr", (Stage("distractors", "control.envs:OccludedPushDistractors-v0"),)),
+    # the curriculum claim's baseline: distractor scenes from the first step, as many env steps as cam-active-abstr's
+    # three stages together (so that the claim does not confound the curriculum with less experience)
+    "cam-active-abstr-scratch": ("cam-active-abstr", (Stage("distractors", "control.envs:OccludedPushDistractors-v0",
+                                                            budget_of="cam-active-abstr"),)),
     # ours: the paper's three camera policies with the estimate's memory (MEMORY), learned vs random vs static
     "cam-active-abstr-mem": ("cam-active-abstr", _chain(True, every=MEMORY)),
     "cam-random-mem": ("cam-random", _chain(False, every=MEMORY)),

@@ -4,7 +4,8 @@ write and fails, naming the product, on a corrupt one.
 The products are made once per pytest run (one fixture for the whole run) at toy sizes, by the stages' own
 code where that is fast (the RL curriculum of cam-static trained for one smoke epoch per stage, the
 real-detector evaluation, Table 1 and Fig. 2) and by hand where training would be slow (a tiny dataset, an
-untrained detector checkpoint in `make detector`'s format with its metrics and calibration)."""
+untrained detector checkpoint in `make detector`'s format with its metrics and calibration, at score threshold 0 so
+that it fires on every frame, as the check requires of a real detector)."""
 
 import json
 import shutil
@@ -52,12 +53,11 @@ def products(tmp_path_factory):
         ds = root / DETECTOR_PRESETS[PRESET].dataset_preset / "dataset"
         generate(ds_cfg, ds, workers=1)
         finalize(ds_cfg, ds, {})
-        # detector (by hand: untrained, in `make detector`'s format)
+        # detector (by hand: untrained, in `make detector`'s format; its top box scores above 0 on every frame)
         det = root / PRESET / "detector"
         _save_detector(det / "last.pt", DETECTOR_PRESETS[PRESET].model)
         (det / "metrics.json").write_text(json.dumps({
-            "coco": {"overall": {"AP": 0.0, "AP50": 0.0, "AP75": 0.0, "n_images": 2}},
-            "score_threshold": DETECTOR_PRESETS[PRESET].score_threshold}))
+            "coco": {"overall": {"AP": 0.0, "AP50": 0.0, "AP75": 0.0, "n_images": 2}}, "score_threshold": 0.0}))
         SimulatedDetectorParams().to_json(det / "calibration.json")
         # rl, eval-real-detector, Table 1 and Fig. 2: the stages themselves
         assert rl.main(["--preset", PRESET, "--variant", VARIANT, "--seed", str(SEED), "--epochs", "1"]) == 0
@@ -140,6 +140,15 @@ def _edit_metrics(root, **changes):
     return path
 
 
+def _detector_that_never_fired(root):
+    """An evaluation whose real detector detected the cube on no step (as a detector that fires on nothing)."""
+    path = root / "eval" / VARIANT / f"seed{SEED}" / "eval.json"
+    result = json.loads(path.read_text())
+    result["results"]["real"]["summary"]["detection_rate"] = 0.0
+    path.write_text(json.dumps(result))
+    return path
+
+
 def _truncated(path):
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
@@ -159,6 +168,7 @@ CORRUPTIONS = {
     "score threshold missing": lambda root: _edit_metrics(root, score_threshold=None),
     "score threshold in percent": lambda root: _edit_metrics(root, score_threshold=98.0),
     "calibration corrupt": lambda root: _overwritten(root / "detector" / "calibration.json", b"{}"),
+    "real detector never fired": _detector_that_never_fired,
     "eval.json corrupt": lambda root: _overwritten(root / "eval" / VARIANT / f"seed{SEED}" / "eval.json", b"{"),
     "figure corrupt": lambda root: _overwritten(root / "paper" / "fig2.png", b"not a png"),
 }

@@ -85,6 +85,10 @@ def test_evaluation_folders_pair_every_policy_of_the_other_and_name_those_the_ba
     assert f"cam-static seed 2: not in {base}, left out of the pairs" in text
     assert "cam-static seed 0: success before 0.25 after 0.50;" in text and "won/lost by the after 1/0" in text
     assert "cam-static, all 8 episodes: before 0.250 after 0.500; paired difference +0.250" in text
+    # over the two policies: both +0.25, so the episodes' noise (Var_j 0.25 / 4 scenes) is the floor: se 0.177, 1 df
+    assert ("cam-static, over its 2 policies (seeds): after - before +0.250 [-1.996, +2.496] (95 % paired t over the "
+            "policies, 1 df, floored at the episodes' noise); per policy +0.25 +0.25") in text
+    assert "cam-active-abstr-scratch, over its" not in text  # one policy: nothing to generalise over
     assert "Table-1 variants, all 8 episodes" in text  # cam-static alone: the from-scratch run is not in Table 1
     assert text.splitlines()[-1].startswith("all 12 episodes: before 0.167 after 0.417; paired difference +0.250")
     _write_eval(other, "cam-static", 1, [1, 1, 0, 0], first_scene=30_000)  # evaluated on other scenes

@@ -5,7 +5,7 @@ import re
 import pytest
 
 from control.agents import AgentConfigError
-from control.experiments.presets import PRESET_CONFIGS, apply_settings, stage_loop_config
+from control.experiments.presets import PRESET_CONFIGS, apply_settings, stage_loop_config, training_episodes
 from control.experiments.variants import VARIANTS
 
 
@@ -47,6 +47,21 @@ def test_stage_loop_sets_one_stages_loop_fields_and_bad_entries_are_refused():
                        ('stage_loop=[1]', "JSON object of stage")):
         with pytest.raises(AgentConfigError, match=words):
             apply_settings(cpu, [bad])
+
+
+def test_the_from_scratch_baseline_collects_as_many_env_steps_as_the_curriculum_it_is_compared_with():
+    (scratch,) = VARIANTS["cam-active-abstr-scratch"][1]
+    for name, preset in PRESET_CONFIGS.items():
+        for p in (preset, apply_settings(preset, ["stage_epochs.distractors=2", "loop.cycles_per_epoch=3"])):
+            curriculum = sum(training_episodes(stage_loop_config(p, st)) for st in VARIANTS["cam-active-abstr"][1])
+            own = stage_loop_config(p, scratch)
+            per_epoch = own.cycles_per_epoch * own.episodes_per_cycle
+            # the curriculum's episodes, rounded up to whole epochs
+            assert curriculum <= training_episodes(own) < curriculum + per_epoch, name
+    cpu = PRESET_CONFIGS["cpu"]
+    assert stage_loop_config(cpu, scratch).epochs == 12 + 5 + 10  # every stage of the cpu curriculum: 200 episodes an epoch
+    assert stage_loop_config(cpu, scratch, overrides={"epochs": 2}).epochs == 2  # a run's --epochs wins
+    assert stage_loop_config(cpu, VARIANTS["cam-active-abstr"][1][2]).epochs == 10  # the curriculum's own stage keeps its
 
 
 def test_a_setting_of_the_wrong_type_names_the_fields_type():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from control.experiments.stats import scene_matrix, seeds_needed, two_level_test
+from control.experiments.stats import same_policies_test, scene_matrix, seeds_needed, two_level_test
 
 
 def _runs(rng, delta, seeds, scenes=100, seed_sd=0.06, scene_sd=1.5, interaction_sd=0.8):
@@ -102,3 +102,43 @@ def test_runs_on_other_scenes_are_refused():
         scene_matrix(recs)
     m, scenes = scene_matrix([{"results": {"real": {"episodes": [{"seed": 2, "success": False}, {"seed": 1, "success": True}]}}}])
     assert scenes == [1, 2] and m.tolist() == [[1.0, 0.0]]
+
+
+def _one_run_two_ways(rng, delta, policies, scenes=100, effect_sd=0.0, seed_sd=0.06, scene_sd=1.5):
+    """The same policies under two conditions: each policy's own success shift (seed_sd, shared by both), a scene
+    difficulty, and the condition's effect ``delta`` on the first one's logit, varying by ``effect_sd`` from one
+    policy to the next."""
+    difficulty = rng.normal(0, scene_sd, scenes)
+    shift = rng.normal(0, seed_sd, (policies, 1))
+    effect = delta + rng.normal(0, effect_sd, (policies, 1))
+
+    def condition(e):
+        p = np.clip(1 / (1 + np.exp(-(0.8 + e + difficulty[None, :]))) + shift, 0, 1)
+        return (rng.uniform(size=(policies, scenes)) < p).astype(float)
+
+    return condition(effect), condition(0.0)
+
+
+@pytest.mark.parametrize("policies", [2, 3, 5])
+def test_same_policies_without_an_effect_it_says_supported_at_most_its_nominal_rate(policies):
+    rng = np.random.default_rng(10 + policies)
+    for effect_sd in (0.0, 0.5):  # the effect nil for every policy, or nil on average and varying between them
+        supported = np.mean([same_policies_test(*_one_run_two_ways(rng, 0.0, policies, effect_sd=effect_sd))["ci"][0] > 0
+                             for _ in range(800)])
+        assert supported <= 0.025 + 3 * math.sqrt(0.025 * 0.975 / 800), effect_sd
+
+
+def test_same_policies_a_known_effect_is_found_and_pairing_the_policies_is_what_finds_it():
+    rng = np.random.default_rng(5)
+    # a +0.6 logit effect (~+10 points), the same for every policy, whose own success spreads by 10 points
+    runs = [_one_run_two_ways(rng, 0.6, 5, scenes=300, seed_sd=0.10) for _ in range(300)]
+    paired = np.mean([same_policies_test(a, b)["ci"][0] > 0 for a, b in runs])
+    unpaired = np.mean([two_level_test(a, b)["ci"][0] > 0 for a, b in runs])
+    assert paired > 0.5 and paired > unpaired + 0.2
+
+
+def test_same_policies_refuses_other_policies_or_scenes():
+    with pytest.raises(ValueError, match="same policies and scenes"):
+        same_policies_test(np.zeros((3, 10)), np.zeros((2, 10)))
+    with pytest.raises(ValueError, match=">= 2 policies"):
+        same_policies_test(np.zeros((1, 10)), np.zeros((1, 10)))
