@@ -156,8 +156,9 @@ def check_products(preset: str, variant: str, seed: int) -> list[str]:
         fired = result["results"]["real"]["summary"]["detection_rate"]
     # a real-detector evaluation whose detector never fires exercises none of the detector-to-policy path
     if not fired > 0:
-        raise ProductError(f"{eval_path}: the real detector detected the cube on no step of the evaluation "
-                           f"(detection rate {fired}): {det} fires on nothing at score threshold {threshold}")
+        raise ProductError(f"{eval_path}: the real detector fired on no step of the evaluation (detection rate "
+                           f"{fired}): {det} detects nothing at score threshold {threshold}; train it longer "
+                           f"(--set detector.epochs=N) or lower the threshold (--score-threshold)")
     gif_path = need(ev / "episode000_real.gif")
     with loading(gif_path, "reading"):
         n_frames = getattr(Image.open(gif_path), "n_frames", 1)

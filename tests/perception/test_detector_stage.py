@@ -78,8 +78,9 @@ def toy_dataset(tmp_path_factory):
 
 
 def _smoke(epochs=1, **train):
+    """The smoke preset's model at 3 iterations an epoch (the toy dataset's 8 images)."""
     base = DETECTOR_PRESETS["smoke"]
-    return replace(base, train=replace(base.train, epochs=epochs, **train))
+    return replace(base, train=replace(base.train, epochs=epochs, **{"iters_per_epoch": 3, "warmup_iters": 2, **train}))
 
 
 class _Bars:

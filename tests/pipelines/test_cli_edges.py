@@ -65,7 +65,8 @@ def test_truncated_detector_checkpoint_with_a_good_previous_one_resumes_from_it(
     monkeypatch.setattr(stage_library, "evaluate_and_calibrate", lambda *a, **k: {
         "coco": {"overall": None, "v_at_least_0.3": None}, "inference_ms_per_image": 0.0})
     out = tmp_path / "d"
-    args = ["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(out), "--checkpoint-every-s", "0"]
+    args = ["--preset", "smoke", "--dataset", str(tiny_dataset), "--out", str(out), "--checkpoint-every-s", "0",
+            "--set", "detector.iters_per_epoch=3", "--set", "detector.warmup_iters=2"]
     # 3 iterations: last.pt after the 3rd, last.prev.pt after the 2nd
     assert detector_stage.main(args + ["--epochs", "1"]) == 0
     good = (out / "last.pt").read_bytes()

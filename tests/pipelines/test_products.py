@@ -141,7 +141,7 @@ def _edit_metrics(root, **changes):
 
 
 def _detector_that_never_fired(root):
-    """An evaluation whose real detector detected the cube on no step (as a detector that fires on nothing)."""
+    """An evaluation whose real detector fired on no step (as a detector that detects nothing)."""
     path = root / "eval" / VARIANT / f"seed{SEED}" / "eval.json"
     result = json.loads(path.read_text())
     result["results"]["real"]["summary"]["detection_rate"] = 0.0
