@@ -62,8 +62,6 @@ def two_level_test(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> dict:
 
     Returns diff, ci, p_greater, se, df, se_seeds (the part more seeds shrink), se_scenes (the part more scenes
     shrink) and var_seed_a, var_seed_b (the variance of one seed's mean outcome in each run, floored)."""
-    from scipy import stats
-
     a, b = np.asarray(a, float), np.asarray(b, float)
     if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1]:
         raise ValueError(f"a and b must be (seeds, scenes) matrices over the same scenes, got {a.shape} and {b.shape}")
@@ -86,11 +84,18 @@ def two_level_test(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> dict:
     se = math.sqrt(seeds_part + scene)
     df = satterthwaite([(va / na, na - 1), (vb / nb, nb - 1), (scene, J - 1)])
     parts = {"se_seeds": math.sqrt(seeds_part), "se_scenes": math.sqrt(scene), "var_seed_a": va, "var_seed_b": vb}
+    return {**_t_interval(diff, se, df, level), "df": None if se == 0 or not math.isfinite(df) else df, **parts}
+
+
+def _t_interval(diff: float, se: float, df: float, level: float) -> dict:
+    """diff, its interval at ``level`` (diff +- a t quantile at ``df`` times ``se``; [diff, diff] where se is 0),
+    the one-sided p of a difference above 0, and se."""
+    from scipy import stats
+
     if se == 0:
-        return {"diff": diff, "ci": [diff, diff], "p_greater": 0.0 if diff > 0 else 1.0, "se": 0.0, "df": None, **parts}
+        return {"diff": diff, "ci": [diff, diff], "p_greater": 0.0 if diff > 0 else 1.0, "se": 0.0}
     q = float(stats.t.ppf(0.5 + level / 2, df))
-    return {"diff": diff, "ci": [diff - q * se, diff + q * se], "p_greater": float(stats.t.sf(diff / se, df)),
-            "se": se, "df": df if math.isfinite(df) else None, **parts}
+    return {"diff": diff, "ci": [diff - q * se, diff + q * se], "p_greater": float(stats.t.sf(diff / se, df)), "se": se}
 
 
 def same_policies_test(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> dict:
@@ -101,8 +106,6 @@ def same_policies_test(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> dic
     variance never below the episodes' own noise (the mean over policies of Var_j(d_sj) / J), so that policies that
     happen to agree do not make a certain difference. Returns diff, ci, p_greater, se, df and per_policy (the d_s).
     `two_level_test` is the test for two runs whose policies are different ones."""
-    from scipy import stats
-
     a, b = np.asarray(a, float), np.asarray(b, float)
     if a.ndim != 2 or a.shape != b.shape:
         raise ValueError(f"a and b must be (policies, scenes) matrices of the same policies and scenes, got {a.shape} "
@@ -112,13 +115,7 @@ def same_policies_test(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> dic
         raise ValueError(f"a test over policies needs >= 2 policies and >= 2 scenes, got {n} and {J}")
     d = (a - b).mean(axis=1)
     var = max(float(d.var(ddof=1)), float(np.mean((a - b).var(axis=1, ddof=1))) / J)
-    diff, se, df = float(d.mean()), math.sqrt(var / n), n - 1
-    if se == 0:
-        return {"diff": diff, "ci": [diff, diff], "p_greater": 0.0 if diff > 0 else 1.0, "se": 0.0, "df": df,
-                "per_policy": d.tolist()}
-    q = float(stats.t.ppf(0.5 + level / 2, df))
-    return {"diff": diff, "ci": [diff - q * se, diff + q * se], "p_greater": float(stats.t.sf(diff / se, df)),
-            "se": se, "df": df, "per_policy": d.tolist()}
+    return {**_t_interval(float(d.mean()), math.sqrt(var / n), n - 1, level), "df": n - 1, "per_policy": d.tolist()}
 
 
 def seeds_needed(test: dict, threshold: float = 0.0, level: float = 0.95) -> int | None:
