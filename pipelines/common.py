@@ -71,6 +71,29 @@ def add_settings_argument(parser, stages: str) -> None:
                              "after the dedicated flags; repeatable; `make show-preset` lists every field")
 
 
+def add_scenes_argument(parser, default: str) -> None:
+    """``--scenes validation|test`` (control.scenes.EVAL_SETS): which scenes the real-detector evaluation plays."""
+    parser.add_argument("--scenes", choices=("validation", "test"), default=default,
+                        help="validation: scene seeds 20,000 + i, where studies compare settings; test: 50,000 + i, "
+                             "which nothing is tuned on, 300 episodes per policy (smoke: 3) unless the episodes are "
+                             f"set; evaluations into artifacts/<preset>/eval or eval-test (default: {default})")
+
+
+def scene_flags(preset: str, scenes: str, episodes: int | None = None) -> list:
+    """The `control.experiments.registry.Flag`s of ``--scenes`` (and ``--episodes``): the test scenes' first seed
+    and their episode count (TEST_EPISODES) unless ``episodes`` says otherwise; nothing for the validation scenes,
+    the preset's default."""
+    from control.experiments.evaluation import TEST_EPISODES
+    from control.experiments.registry import Flag
+    from control.scenes import EVAL_SETS
+
+    if scenes == "validation":
+        return [Flag("--episodes", "eval.episodes", episodes)] if episodes is not None else []
+    return [Flag("--scenes", "eval.eval_seed", EVAL_SETS[scenes].start),
+            Flag("--episodes" if episodes is not None else "--scenes", "eval.episodes",
+                 episodes if episodes is not None else TEST_EPISODES[preset])]
+
+
 def detector_stage(preset: str, *, settings: Sequence[str] = (), flags: Sequence = (),
                    dataset_root: Path | None = None, out: Path | None = None, threads: int = 2,
                    weights: Path | None = None, torchvision_coco: bool = False, eval_only: bool = False,

@@ -17,13 +17,18 @@ detector retrained to the same last.pt evaluates every policy again, and the tab
 evaluations of one detector and settings (it names those it leaves out). The evaluation itself is
 `control.experiments.evaluation`.
 
+``--scenes test`` plays the test scenes (scene seeds 50,000 + i, which nothing is tuned on; control/scenes.py), 300
+episodes per policy unless --episodes says otherwise, into artifacts/<preset>/eval-test/; the default, ``validation``,
+plays 20,000 + i, where studies compare settings.
+
 ``--set eval.camera=random`` (or ``static``) evaluates the same policies with their eye replaced: the env moves the
 camera uniformly at random (or holds it) whatever the policy's camera head says, into
-artifacts/<preset>/eval-random-camera/ (``python -m pipelines.compare_evals paired`` then pairs it with eval/ scene by
-scene: does the learned eye beat a random one for the hand it trained with?).
+artifacts/<preset>/eval[-test]-random-camera/ (``python -m pipelines.compare_evals paired`` then pairs it with eval/ or
+eval-test/ scene by scene: does the learned eye beat a random one for the hand it trained with?).
 
-Every number of the evaluation is ``--set eval.FIELD=VALUE`` (`make show-preset` lists them); --episodes, --videos
-and --score-threshold are short for eval.episodes, .videos and .score_threshold (the --set ones apply after them).
+Every number of the evaluation is ``--set eval.FIELD=VALUE`` (`make show-preset` lists them); --scenes, --episodes,
+--videos and --score-threshold are short for eval.eval_seed, .episodes, .videos and .score_threshold (the --set ones
+apply after them).
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ from control.agents import AgentConfigError
 from control.experiments.evaluation import default_eval_root, evaluate_runs, report
 from control.experiments.registry import Flag, preset
 from perception.devices import DEVICE_CHOICES
-from pipelines.common import PRESETS, add_settings_argument, artifacts_dir, progress
+from pipelines.common import PRESETS, add_scenes_argument, add_settings_argument, artifacts_dir, progress, scene_flags
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,9 +53,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--score-threshold", type=float, default=None)
     p.add_argument("--episodes", type=int, default=None, help="default: the preset's (smoke 3, cpu/paper 100)")
     p.add_argument("--videos", type=int, default=None)
+    add_scenes_argument(p, "validation")
     p.add_argument("--tag", default="", help="evaluate the runs made with `make rl ARGS='--tag TAG'`")
     p.add_argument("--out", type=Path, default=None,
-                   help="evaluations and table here (default artifacts/<preset>/eval; e.g. one folder per --score-threshold)")
+                   help="evaluations and table here (default artifacts/<preset>/eval, eval-test with --scenes test; "
+                        "e.g. one folder per --score-threshold)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                    help="where the real detector and the policies compute (auto: CUDA when torch sees a GPU)")
@@ -61,9 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     root = artifacts_dir(args.preset)
     try:
-        flags = [Flag(flag, f"eval.{name}", value) for flag, name, value in (
-            ("--episodes", "episodes", args.episodes), ("--videos", "videos", args.videos),
-            ("--score-threshold", "score_threshold", args.score_threshold)) if value is not None]
+        flags = scene_flags(args.preset, args.scenes, args.episodes) + [
+            Flag(flag, f"eval.{name}", value) for flag, name, value in (
+                ("--videos", "videos", args.videos), ("--score-threshold", "score_threshold", args.score_threshold))
+            if value is not None]
         cfg = preset(args.preset, args.settings, flags=flags, stages=("eval",)).eval
         out_root = args.out or default_eval_root(root, cfg)
         evaluate_runs(args.preset, root, args.variants, args.seeds, cfg, detector_path=args.detector,

@@ -10,7 +10,10 @@ all of this machine's CPUs (--ray-cpus), or on an existing cluster with RAY_ADDR
 Finished stages are skipped and interrupted ones resume (control.experiments.curriculum.train_curriculum),
 evaluated policies are not evaluated again (control.experiments.evaluation). Writes artifacts/<preset>/paper/:
 table1.md/.json, fig2.png (success vs env steps, mean with shaded standard error over seeds),
-fig2_curves.csv. The experiment itself is `control.experiments.paper.run_paper`.
+fig2_curves.csv. Table 1, the claims and the eye figure are measured on the test scenes (scene seeds 50,000 + i,
+which nothing is tuned on; 300 episodes per policy at cpu and paper) into artifacts/<preset>/eval-test/; ``--scenes
+validation`` measures them on the validation scenes (20,000 + i, 100 episodes) into artifacts/<preset>/eval/, where
+studies compare settings. The experiment itself is `control.experiments.paper.run_paper`.
 
 ``--set SECTION.FIELD=VALUE`` reaches the two stages it runs: the learner's sections (agent., ddpg., loop., ...;
 every cell trains with them, as with `make rl ARGS="--set ..."`) and eval.FIELD; `make show-preset` lists every
@@ -31,7 +34,7 @@ from control.experiments.registry import preset, split_settings
 from control.experiments.runs import user_errors
 from control.experiments.variants import GRID
 from perception.devices import DEVICE_CHOICES
-from pipelines.common import PRESETS, add_settings_argument, artifacts_dir, progress
+from pipelines.common import PRESETS, add_scenes_argument, add_settings_argument, artifacts_dir, progress, scene_flags
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpus-per-cell", type=float, default=2,
                    help="CPUs each cell reserves (its 2 env workers and its updates at the cpu preset)")
     p.add_argument("--retries", type=int, default=2, help="tries again of a cell whose worker died or hit an OSError")
+    add_scenes_argument(p, "test")
     add_settings_argument(p, "the learner's sections and eval.FIELD")
     args = p.parse_args(argv)
     import torch
@@ -66,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     root = artifacts_dir(args.preset)
     try:
         stages = ("rl", "eval")  # what it runs: the learner's settings go to every cell, eval's to the evaluation
-        cfg, rl_settings = preset(args.preset, args.settings, stages=stages), split_settings(args.settings, stages)["rl"]
+        cfg = preset(args.preset, args.settings, flags=scene_flags(args.preset, args.scenes), stages=stages)
+        rl_settings = split_settings(args.settings, stages)["rl"]
         run_paper(args.preset, root, args.variants, args.seeds, train=not args.no_train, evaluate=not args.no_eval, progress=progress,
                   eval_cfg=cfg.eval, settings=rl_settings, tag=args.tag, device=args.device,
                   sim_detector=args.sim_detector, engine=args.engine,

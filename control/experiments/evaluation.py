@@ -30,7 +30,7 @@ from control.envs import OBSERVATION_FIELDS
 from control.experiments.curriculum import load_policy, policy_observation_kwargs
 from control.experiments.eye import eye_by_scenes, eye_markdown, eye_rows
 from control.experiments.grid import machine
-from control.experiments.runs import last_stage_checkpoint, recorded_sim_detector, run_name, split_run_name
+from control.experiments.runs import EVAL_FOLDERS, last_stage_checkpoint, recorded_sim_detector, run_name, split_run_name
 from control.experiments.variants import VARIANTS
 from control.scenes import EVAL_SETS, VALIDATION, check_scenes
 from data.io import replace_atomically, repo_relative, run_info, write_json, write_text
@@ -331,9 +331,23 @@ def same_evaluation(a: dict, b: dict) -> bool:
     return numbers(a) == numbers(b)
 
 
+#: Episodes per policy of an evaluation on the test scenes unless asked otherwise (`--scenes test`), by preset: Table
+#: 1's count, three times the paper's 100, which are too thin a sample of distractor scenes to rank policies (smoke:
+#: its own handful).
+TEST_EPISODES = {"smoke": EVAL_PRESETS["smoke"].episodes, "cpu": 300, "paper": 300}
+
+
+def scene_set(cfg: EvalConfig) -> str:
+    """The evaluation set (control.scenes.EVAL_SETS) whose scenes ``cfg`` plays: 'validation' or 'test'."""
+    return next(name for name, r in EVAL_SETS.items() if cfg.eval_seed in r)
+
+
 def default_eval_root(root: Path, cfg: EvalConfig) -> Path:
-    """Where a preset's evaluations go by default: <root>/eval, or <root>/eval-<camera>-camera for another eye."""
-    return Path(root) / ("eval" if cfg.camera is None else f"eval-{cfg.camera}-camera")
+    """Where a preset's evaluations go by default: <root>/eval on the validation scenes, <root>/eval-test on the test
+    scenes, each with -<camera>-camera for another eye (<root>/eval-random-camera, <root>/eval-test-random-camera), so
+    that an evaluation on one set of scenes never replaces one on the other."""
+    name = EVAL_FOLDERS[scene_set(cfg)]
+    return Path(root) / (name if cfg.camera is None else f"{name}-{cfg.camera}-camera")
 
 
 def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int], cfg: EvalConfig, *,

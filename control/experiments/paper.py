@@ -1,7 +1,8 @@
 """The paper's experiments as one run: the grid of (variant, seed) cells trained through their curricula, the
 real-detector evaluation, Table 1, Fig. 2, the claims and the grid's hours, with the export of the small results
 as the cells finish. ``root`` is a preset's artifacts folder (artifacts/<preset>): runs under <root>/rl
-(`control.experiments.runs.stage_dir`), evaluations under <root>/eval, Table 1 and Fig. 2 under <root>/paper.
+(`control.experiments.runs.stage_dir`), evaluations under <root>/eval (validation scenes) or <root>/eval-test (test
+scenes; `control.experiments.evaluation.default_eval_root`), Table 1 and Fig. 2 under <root>/paper.
 ``pipelines/paper.py`` (`make paper`) and ``pipelines/pipeline.py`` (`make pipeline`) wire it.
 """
 
@@ -14,7 +15,7 @@ from typing import Callable, Sequence
 
 from control.experiments.claims import claims_markdown, judge_claims
 from control.experiments.curriculum import train_curriculum
-from control.experiments.evaluation import EVAL_PRESETS, EvalConfig, evaluate_runs, report
+from control.experiments.evaluation import EVAL_PRESETS, EvalConfig, default_eval_root, evaluate_runs, report
 from control.experiments.export import borrow_stages, copy_file, export_cell, restore_export
 from control.experiments.figures import eye_figure, figure2
 from control.experiments.grid import Cell, grid_time_markdown, record_cell, run_cells
@@ -51,7 +52,8 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
               settings: Sequence[str] = ()) -> Path:
     """Train every (variant, seed) at ``preset`` through its curriculum under ``root`` (finished stages are
     skipped, interrupted ones resume), evaluate those of Table 1 with the real detector (``eval_cfg``,
-    default the preset's EVAL_PRESETS entry; evaluated policies are not evaluated again), copy Table 1
+    default the preset's EVAL_PRESETS entry; evaluated policies are not evaluated again; into the folder of its
+    scenes, `default_eval_root`, from which the claims and the eye figure are drawn too), copy Table 1
     to <root>/paper and draw Fig. 2 there. Returns <root>/paper. Raises what `train_curriculum` and
     `evaluate_runs` raise (ExperimentError for an unknown variant). ``tag``: the runs of `make rl ARGS=--tag`
     (trained, evaluated and drawn from rl/<variant>+<tag>/). ``settings``: the learner's ``--set`` items, applied to
@@ -73,6 +75,8 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     if unknown:
         raise ExperimentError(f"unknown variant(s) {unknown}; choose from {sorted(VARIANTS)}")
     out = root / "paper"
+    eval_cfg = eval_cfg or EVAL_PRESETS[preset]
+    ev = default_eval_root(root, eval_cfg)
     # what an earlier checkout trained, evaluated and exported is put back: not trained or evaluated again, and
     # Fig. 2, the claims, Table 1 and grid.json are drawn from the whole export, not only from this command's cells
     exported = restore_export(export, root, tag, log) if export is not None else []
@@ -98,15 +102,14 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     if evaluate:
         in_table = [v for v in variants if v in EVALUATED + MEMORY_VARIANTS]
         log(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")
-        ev = root / "eval"
-        evaluate_runs(preset, root, in_table, seeds, eval_cfg or EVAL_PRESETS[preset], out_root=ev, tag=tag, log=log,
+        evaluate_runs(preset, root, in_table, seeds, eval_cfg, out_root=ev, tag=tag, log=log,
                       progress=progress, device=device)
         log(report(ev))
         for name in ("table1.md", "table1.json"):
             write_bytes(out / name, (ev / name).read_bytes())
         eye_figure(ev, out)
     figure2(preset, root, drawn_seeds, out, tag)
-    claims = judge_claims(root, drawn_seeds, tag)
+    claims = judge_claims(root, drawn_seeds, tag, eval_root=ev)
     write_json(out / "claims.json", claims)
     write_text(out / "claims.md", claims_markdown(claims))
     if (out / "grid.json").exists():
@@ -114,5 +117,5 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
     log(f"\nTable 1: {out / 'table1.md'}\nFig. 2: {out / 'fig2.png'} (curves: {out / 'fig2_curves.csv'})\n"
         f"claims of the paper, judged: {out / 'claims.md'}\n"
         + (f"where the eye goes: {out / 'eye_behaviour.png'}\n" if evaluate else "") +
-        f"videos: {root / 'eval'}/<variant>/seed<k>/episode000_real.gif")
+        f"videos: {ev}/<variant>/seed<k>/episode000_real.gif")
     return out

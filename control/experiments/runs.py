@@ -38,6 +38,11 @@ def split_run_name(run: str) -> tuple[str, str]:
     return variant, tag
 
 
+#: The folder of a preset's artifacts (and of an export) that holds the evaluations with the policies' own eyes on
+#: each evaluation set of control.scenes.EVAL_SETS: <root>/<folder>/<variant>[+<tag>]/seed<k>/eval.json.
+EVAL_FOLDERS = {"validation": "eval", "test": "eval-test"}
+
+
 def stage_dir(root: Path, variant: str, seed: int, stage: str, tag: str = "") -> Path:
     """<root>/rl/<variant>[+<tag>]/seed<k>/<stage>, ``root`` a preset's artifacts folder (artifacts/<preset>)."""
     return Path(root) / "rl" / run_name(variant, tag) / f"seed{seed}" / stage

@@ -48,6 +48,25 @@ def test_the_evaluation_runs_with_the_configuration_its_settings_and_flags_give(
     assert (seen["cfg"].episodes, seen["cfg"].videos, seen["cfg"].eval_seed) == (7, 0, 50_000)
 
 
+def test_the_test_scenes_are_one_flag_with_their_own_episode_count_and_folder(tmp_path, monkeypatch):
+    from control.experiments.evaluation import TEST_EPISODES
+    from control.scenes import TEST
+
+    seen = {}
+    monkeypatch.setattr(eval_real_detector, "artifacts_dir", lambda preset: tmp_path / preset)
+    monkeypatch.setattr(eval_real_detector, "evaluate_runs",
+                        lambda preset, root, v, s, cfg, out_root, **k: seen.update(cfg=cfg, out=out_root))
+    monkeypatch.setattr(eval_real_detector, "report", lambda out_root: "")
+    test = (TEST.start, TEST_EPISODES["cpu"])
+    runs = [(["--scenes", "test"], test, "eval-test"),
+            (["--scenes", "test", "--episodes", "9"], (TEST.start, 9), "eval-test"),
+            (["--scenes", "test", "--set", "eval.camera=random"], test, "eval-test-random-camera"),
+            ([], (20_000, 100), "eval"), (["--set", "eval.camera=random"], (20_000, 100), "eval-random-camera")]
+    for argv, (first, episodes), folder in runs:
+        assert eval_real_detector.main(["--preset", "cpu", *argv]) == 0
+        assert (seen["cfg"].eval_seed, seen["cfg"].episodes, seen["out"]) == (first, episodes, tmp_path / "cpu" / folder)
+
+
 @pytest.mark.parametrize("main, argv, other", [
     (dataset.main, ["--set", "detector.epochs=2"], "make detector"),
     (detector.main, ["--set", "dataset.n_train=2"], "make dataset"),
@@ -79,6 +98,17 @@ def test_paper_gives_the_learners_settings_to_every_cell_and_evals_to_the_evalua
     assert paper.main(["--preset", "smoke", "--seeds", "0", "--set", "agent.hidden=8", "--set", "eval.episodes=4",
                        "--set", "stage_epochs.distractors=2"]) == 0
     assert seen["settings"] == ["agent.hidden=8", "stage_epochs.distractors=2"] and seen["eval_cfg"].episodes == 4
+    assert seen["eval_cfg"].eval_seed == 50_000  # Table 1 on the test scenes, the episodes set over their default
+
+
+def test_paper_reports_on_the_test_scenes_unless_told_validation(tmp_path, monkeypatch):
+    seen = {}
+    monkeypatch.setattr(paper, "artifacts_dir", lambda preset: tmp_path / preset)
+    monkeypatch.setattr(paper, "run_paper", lambda *a, **k: seen.update(k))
+    assert paper.main(["--preset", "cpu", "--seeds", "0", "--no-train"]) == 0
+    assert (seen["eval_cfg"].eval_seed, seen["eval_cfg"].episodes) == (50_000, 300)
+    assert paper.main(["--preset", "cpu", "--seeds", "0", "--no-train", "--scenes", "validation"]) == 0
+    assert (seen["eval_cfg"].eval_seed, seen["eval_cfg"].episodes) == (20_000, 100)
 
 
 def test_pipeline_forwards_each_section_to_its_stage(tmp_path, monkeypatch):

@@ -62,6 +62,9 @@ def test_another_eye_at_evaluation_moves_the_camera_its_way_whatever_the_policy_
     assert all(t > 0 for t in travel(first)) and episodes(first) == episodes(second)
     assert ev.default_eval_root(tmp_path, moved) == tmp_path / "eval-random-camera"
     assert ev.default_eval_root(tmp_path, own) == tmp_path / "eval"
+    test_own, test_moved = (ev.EvalConfig(episodes=2, videos=0, camera=c, eval_seed=50_000) for c in (None, "random"))
+    assert ev.default_eval_root(tmp_path, test_own) == tmp_path / "eval-test"
+    assert ev.default_eval_root(tmp_path, test_moved) == tmp_path / "eval-test-random-camera"
     assert "camera replaced by a random one" in ev.table_markdown({}, 2, "random")
     with pytest.raises(ValueError, match="eval.camera"):
         ev.EvalConfig(camera="wobbly")
