@@ -1,13 +1,15 @@
 """Real-detector evaluations compared: two evaluation folders of the same policies episode by episode, two runs
 with one detector, or the paper's claims judged with another detector's evaluations.
 
-    python -m pipelines.compare_evals paired BASE_EVAL_ROOT OTHER_EVAL_ROOT [--labels BASE OTHER] [--out FILE]
+    python -m pipelines.compare_evals paired BASE_EVAL_ROOT OTHER_EVAL_ROOT [--labels BASE OTHER] [--out FILE] [--figure PNG]
     python -m pipelines.compare_evals runs LABEL=RUN_DIR LABEL=RUN_DIR [--out FILE]
     python -m pipelines.compare_evals claims EVAL_ROOT --runs ROOT --seeds 0 1 2 [--out claims.md] [--json claims.json]
 
 paired: every policy (run, seed) OTHER_EVAL_ROOT evaluated, against BASE_EVAL_ROOT's evaluation of it, on the same
 scenes: per policy, per run, over Table 1's variants and over all, the difference other - base with its 95 %
-paired bootstrap interval over episodes (`control.experiments.compare.paired_report`).
+paired bootstrap interval over episodes (`control.experiments.compare.paired_report`); --figure draws each policy's
+success under the two and, per run, the eye's metrics on all and on the hidden-start scenes
+(`control.experiments.figures.eye_swap_figure`).
 runs: two runs' folders (<eval_root>/<run>, each seed<k>/eval.json): per seed, the Welch interval over seeds and
 the episode-paired difference of the seeds both have, the second run minus the first (`runs_report`).
 claims: `control.experiments.claims.judge_claims` on the runs under ROOT/rl with the real-detector evaluations of
@@ -24,6 +26,7 @@ from pathlib import Path
 
 from control.experiments.claims import claims_markdown, judge_claims
 from control.experiments.compare import compare_eval_roots, compare_runs, paired_report, runs_report
+from control.experiments.figures import eye_swap_figure
 from control.experiments.runs import user_errors
 from data.io import write_json, write_text
 
@@ -44,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     paired.add_argument("other", type=Path, help="the evaluation folder whose every policy is compared")
     paired.add_argument("--labels", nargs=2, metavar=("BASE", "OTHER"), default=("final", "snapshot"),
                         help="what the lines call the two (default: final snapshot)")
+    paired.add_argument("--figure", type=Path, default=None,
+                        help="also draw the two side by side (PNG): each policy's success, the eye's metrics per run")
     runs = sub.add_parser("runs", help="two runs' evaluations with one detector: over seeds and episode by episode")
     runs.add_argument("runs", nargs=2, type=_label_and_dir, metavar="LABEL=RUN_DIR",
                       help="a run's evaluation folder (holds seed<k>/eval.json); the second is compared to the first")
@@ -57,7 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         if args.command == "paired":
-            text = paired_report(compare_eval_roots(args.base, args.other), *args.labels)
+            study = compare_eval_roots(args.base, args.other)
+            text = paired_report(study, *args.labels)
+            if args.figure:
+                eye_swap_figure(study, tuple(args.labels), args.figure)
         elif args.command == "runs":
             text = runs_report(compare_runs(dict(args.runs)))
         else:

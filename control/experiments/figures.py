@@ -227,3 +227,67 @@ def _eye_bars(axes, eye: dict[str, dict]) -> None:
     if runs:
         axes[0].legend(fontsize=8)
 
+
+
+#: The eye-swap figure's panels after the per-policy success: (metric of `eye_metrics`, title).
+SWAP_PANELS = (("success", "success"), ("ever_detected", "episodes that ever detect the cube"),
+               ("detected_steps", "fraction of steps with the cube detected"),
+               ("visible_fraction", "cube's visible fraction over the episode"),
+               ("estimate_error_cm", "estimate error over the episode (cm)"),
+               ("camera_travel_cm_per_step", "camera travel (cm / step)"))
+
+
+def eye_swap_figure(study, labels: tuple[str, str], out: Path, mode: str = "real") -> dict:
+    """The same policies with two eyes (`control.experiments.compare.PairedStudy`: the policies' own evaluation
+    and one with the camera replaced, or any two evaluations of them), side by side: each policy's success with the
+    one and the other (a line joins a policy's two), then per run and eye, the seeds pooled, the eye's metrics
+    (`control.experiments.eye`) on all scenes and on the hidden-start scenes. PNG at ``out``. Returns what it
+    drew: {"policies": [(run, seed, base success, other success)], "eyes": {label: eye_rows}}."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    roots = dict(zip(labels, (study.base_root, study.other_root)))
+    records = {label: [{**json.loads((root / p.run / f"seed{p.seed}" / "eval.json").read_text()), "policy": {"run": p.run}}
+                       for p in study.pairs] for label, root in roots.items()}
+    eyes = {label: eye_rows(rs, mode) for label, rs in records.items()}
+    policies = [(p.run, p.seed, float(p.base.mean()), float(p.other.mean())) for p in study.pairs]
+    runs = sorted({p.run for p in study.pairs})
+    fig, grid = plt.subplots(2, 4, figsize=(18, 8))
+    ax = grid[0][0]
+    for k, run in enumerate(runs):
+        for _, seed, b, o in [q for q in policies if q[0] == run]:
+            ax.plot([2 * k, 2 * k + 1], [b, o], "-", color="0.6", zorder=1)
+            ax.scatter([2 * k, 2 * k + 1], [b, o], c=["C0", "C1"], zorder=2)
+    ax.set_xticks([x for k in range(len(runs)) for x in (2 * k, 2 * k + 1)],
+                  [f"{run}\n{lab}" if j == 0 else lab for run in runs for j, lab in enumerate(labels)],
+                  fontsize=7, rotation=20, ha="right")
+    ax.set_ylabel("success rate")
+    ax.set_title("success of each policy with each eye (a line per policy)", fontsize=9)
+    ax.grid(alpha=0.3)
+    bars = [a for row in grid for a in row][1:1 + len(SWAP_PANELS)]
+    x = np.arange(len(runs))
+    for ax, (key, title) in zip(bars, SWAP_PANELS):
+        for j, label in enumerate(labels):
+            for s, (scenes, hatch) in enumerate((("all", None), ("hidden start", "//"))):
+                vals = [eyes[label][r][scenes][key] if r in eyes[label] else None for r in runs]
+                ax.bar(x + (2 * j + s - 1.5) * 0.2, [v or 0.0 for v in vals], 0.2, color=f"C{j}", hatch=hatch,
+                       alpha=0.55 + 0.3 * s, label=f"{label}, {scenes}")
+        ax.set_xticks(x, runs, rotation=20, ha="right", fontsize=7)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    bars[0].legend(fontsize=7)
+    for ax in [a for row in grid for a in row][1 + len(SWAP_PANELS):]:
+        ax.axis("off")
+    episodes = len(study.pairs[0].base)
+    fig.suptitle(f"The same policies with two eyes: {labels[0]} and {labels[1]}, {mode} detector, {episodes} "
+                 f"distractor scenes per policy (hatched: hidden-start scenes, v < {HIDDEN_START_VISIBLE})")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    write_bytes(Path(out), buf.getvalue())
+    return {"policies": policies, "eyes": eyes}

@@ -50,3 +50,35 @@ def test_eye_figure_bins_the_cameras_move_by_the_occlusion_at_the_start(tmp_path
                    ("cam-static", 0.8): (1, 0.0, 0.0), ("cam-static", 0.0): (1, 0.0, 1.0)}
     assert (tmp_path / "out" / "eye_behaviour.png").stat().st_size > 0
     assert (tmp_path / "out" / "eye_behaviour.csv").read_text().splitlines()[0].startswith("run,occlusion_lo")
+
+
+def test_the_eye_swap_figure_draws_each_policys_two_eyes_and_the_eyes_metrics_pooled_per_run(tmp_path):
+    """Two evaluations of the same policies (own eye, random eye) on the same scenes: the figure's points are each
+    policy's success under each, its bars the eye metrics of each run's seeds pooled, hidden-start scenes apart."""
+    import json
+
+    from control.experiments.compare import compare_eval_roots
+    from control.experiments.figures import eye_swap_figure
+
+    def episode(scene, v0, success, detected, travel):
+        return {"seed": 20_000 + scene, "start_visible_fraction": v0, "success": success, "length": 10,
+                "detection_rate": detected, "visible_fraction": v0, "estimate_error_m": 0.02,
+                "first_detection_step": 0 if detected else None, "camera_travel_m": travel,
+                "camera_displacement_m": travel / 2}
+
+    for root, succ, det, travel in (("own", (True, True), 0.5, 0.1), ("random", (False, True), 0.2, 0.4)):
+        for seed in (0, 1):
+            path = tmp_path / root / "cam-active-abstr" / f"seed{seed}" / "eval.json"
+            path.parent.mkdir(parents=True)
+            eps = [episode(0, 0.1, succ[0], det, travel), episode(1, 0.9, succ[1], det, travel)]
+            summary = {"success_rate": sum(e["success"] for e in eps) / 2, "detection_rate": det, "estimate_error_m": 0.02}
+            path.write_text(json.dumps({"results": {"real": {"summary": summary, "episodes": eps}}}))
+    drawn = eye_swap_figure(compare_eval_roots(tmp_path / "own", tmp_path / "random"), ("learned", "random"),
+                            tmp_path / "swap.png")
+    assert drawn["policies"] == [("cam-active-abstr", 0, 1.0, 0.5), ("cam-active-abstr", 1, 1.0, 0.5)]
+    learned, rand = (drawn["eyes"][k]["cam-active-abstr"] for k in ("learned", "random"))
+    assert learned["seeds"] == 2 and learned["hidden start"]["episodes"] == 2 and learned["all"]["episodes"] == 4
+    assert (learned["hidden start"]["success"], rand["hidden start"]["success"]) == (1.0, 0.0)
+    assert (learned["all"]["detected_steps"], rand["all"]["detected_steps"]) == (0.5, 0.2)
+    assert rand["all"]["camera_travel_cm_per_step"] == 4.0
+    assert (tmp_path / "swap.png").read_bytes()[:4] == b"\x89PNG"
