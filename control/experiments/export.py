@@ -16,7 +16,7 @@ from control.experiments.runs import (
     stage_policy,
 )
 from control.experiments.variants import GRID, VARIANTS, shared_stages
-from data.io import save_torch, write_bytes
+from data.io import save_torch, write_bytes, write_json
 
 
 #: ``format`` of an actor-only policy.pt (`export_policy`); a full one has no ``format`` key
@@ -107,9 +107,29 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
                     old.unlink()  # one policy per cell: the final one, or the one to go on from
     for folder in EVAL_FOLDERS.values():  # its evaluations on the validation and on the test scenes
         ev = Path(folder) / name / f"seed{seed}"
-        for file in ("eval.json",) + (("episode000_real.gif",) if video else ()):
-            copy_file(root / ev / file, dest / ev / file, written)
+        export_evaluation(root / ev / "eval.json", dest / ev / "eval.json", written)
+        if video:
+            copy_file(root / ev / "episode000_real.gif", dest / ev / "episode000_real.gif", written)
     return written
+
+
+#: The detector whose per-episode records an exported eval.json keeps (`export_evaluation`).
+EXPORTED_EPISODES = "real"
+
+
+def export_evaluation(src: Path, dst: Path, written: list[Path]) -> None:
+    """An eval.json (where it exists) as an export keeps it: every summary, and the per-episode records of the real
+    detector alone (what the claims, the paired comparisons and the eye tables read; the simulated detectors' are
+    two thirds of the file), ``episodes_kept`` naming them. What it leaves out is said in the file, never guessed."""
+    if not src.exists():
+        return
+    record = json.loads(src.read_text())
+    results = record.get("results", {})
+    for mode, result in results.items():
+        if mode != EXPORTED_EPISODES and isinstance(result, dict):
+            result.pop("episodes", None)
+    write_json(dst, {**record, "episodes_kept": [m for m in results if "episodes" in results[m]]}, indent=1)
+    written.append(dst)
 
 
 def _lent_stages(variant: str) -> set[str]:

@@ -119,13 +119,15 @@ def test_only_finished_shared_stages_are_taken_and_never_over_a_run_of_the_cells
 
 def test_the_evaluations_of_both_scene_sets_go_to_the_export_and_come_back(tmp_path):
     """A cell's evaluation on the validation scenes (eval/) and on the test scenes (eval-test/) are both exported,
-    each into its own folder, and both are put back in a new checkout, neither over the other nor over its own."""
+    each into its own folder, with every summary and the real detector's episodes (the simulated detectors' left
+    out, which the file says), and both are put back in a new checkout."""
     from control.experiments.export import restore_export
 
     root, export, again = tmp_path / "root", tmp_path / "export", tmp_path / "again"
     for st in ("static-nodistr", "distractors"):
         stage_files(stage_dir(root, "cam-static", 0, st), 2, 2)
-    records = {folder: {"results": {"real": {"summary": {"success_rate": rate}}}}
+    records = {folder: {"results": {"real": {"summary": {"success_rate": rate}, "episodes": [{"success": True}]},
+                                    "simulated": {"summary": {"success_rate": 1.0}, "episodes": [{"success": True}]}}}
                for folder, rate in (("eval", 0.5), ("eval-test", 0.25))}
     for folder, record in records.items():
         (root / folder / "cam-static" / "seed0").mkdir(parents=True)
@@ -134,8 +136,10 @@ def test_the_evaluations_of_both_scene_sets_go_to_the_export_and_come_back(tmp_p
     assert {export / folder / "cam-static" / "seed0" / "eval.json" for folder in records} <= set(written)
     exported_cell(export, "cam-static", 0, 2, checkpoint(tmp_path))  # its finished stages and policy
     restore_export(export, again, log=lambda _: None)
-    for folder, record in records.items():
-        assert json.loads((again / folder / "cam-static" / "seed0" / "eval.json").read_text()) == record
+    for folder, record in records.items():  # the real detector's episodes and every summary, no other episodes
+        back = json.loads((again / folder / "cam-static" / "seed0" / "eval.json").read_text())
+        assert back["results"]["real"] == record["results"]["real"] and back["episodes_kept"] == ["real"]
+        assert back["results"]["simulated"] == {"summary": {"success_rate": 1.0}}
 
 
 def test_a_corrupt_json_file_of_an_export_is_refused_naming_it_and_the_fix(tmp_path):
