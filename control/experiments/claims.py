@@ -143,7 +143,12 @@ def first_stage_rates(root: Path, variant: str, seeds: list[int], tag: str = "",
     return np.array(rates, float), episodes
 
 
-def judge_claims(root: Path, seeds: list[int], tag: str = "", margin: float = 0.05,
+#: The smallest difference of success rates that counts (`verdict`): a 'beats' claim whose interval lies below it is
+#: not supported.
+CLAIM_MARGIN = 0.05
+
+
+def judge_claims(root: Path, seeds: list[int], tag: str = "", margin: float = CLAIM_MARGIN,
                  claims: tuple[Claim, ...] = CLAIMS, eval_root: Path | None = None) -> list[dict]:
     """Every claim with our two runs' per-seed rates, the test and the verdict; a claim whose runs have fewer
     than 2 seeds each is 'not measured' (and says which runs to train). The real-detector measure reads the

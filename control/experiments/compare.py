@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from control.experiments.claims import welch
+from control.experiments.claims import CLAIM_MARGIN, verdict, welch
 from control.experiments.evaluation import PAPER_TABLE1
 from control.experiments.stats import PairingError, episodes_by_scene, same_policies_test
 
@@ -134,7 +134,8 @@ def _policies_line(run: str, pairs: list[PolicyPair], base_label: str, other_lab
     lo, hi = t["ci"]
     return (f"{run}, over its {len(pairs)} policies (seeds): {other_label} - {base_label} {t['diff']:+.3f} "
             f"[{lo:+.3f}, {hi:+.3f}] (95 % paired t over the policies, {t['df']} df, floored at the episodes' noise); "
-            f"per policy {' '.join(f'{d:+.2f}' for d in t['per_policy'])}")
+            f"per policy {' '.join(f'{d:+.2f}' for d in t['per_policy'])}; '{base_label} beats {other_label}': "
+            f"{verdict('greater', [-hi, -lo], CLAIM_MARGIN)} (the claims' rule, margin {CLAIM_MARGIN:.2f})")
 
 
 def paired_report(study: PairedStudy, base_label: str = "final", other_label: str = "snapshot") -> str:

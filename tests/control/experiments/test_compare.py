@@ -70,6 +70,20 @@ def test_evaluations_of_other_scenes_are_refused_naming_the_scenes():
         paired_outcomes(_episodes([1, 0]) + _episodes([1]), _episodes([1, 0]))
 
 
+def test_the_line_over_a_runs_policies_gives_the_claims_verdict_on_the_base_beating_the_other(tmp_path):
+    """Five policies, each about 30 points better with its own eye on 40 scenes: 'own beats random' is supported; the same
+    policies against themselves: inconclusive (an interval around 0 reaches above the margin)."""
+    rng = np.random.default_rng(0)
+    own, rand, same = tmp_path / "own", tmp_path / "random", tmp_path / "same"
+    for seed in range(5):
+        wins = rng.random(40) < 0.8
+        _write_eval(own, "cam-active-abstr", seed, wins)
+        _write_eval(same, "cam-active-abstr", seed, wins)
+        _write_eval(rand, "cam-active-abstr", seed, wins & (rng.random(40) < 0.6))
+    assert "'own beats random': supported" in paired_report(compare_eval_roots(own, rand), "own", "random")
+    assert "'own beats same': not supported" in paired_report(compare_eval_roots(own, same), "own", "same")
+
+
 def test_evaluation_folders_pair_every_policy_of_the_other_and_name_those_the_base_lacks(tmp_path):
     base, other = tmp_path / "base", tmp_path / "other"
     for seed in (0, 1):
@@ -87,7 +101,8 @@ def test_evaluation_folders_pair_every_policy_of_the_other_and_name_those_the_ba
     assert "cam-static, all 8 episodes: before 0.250 after 0.500; paired difference +0.250" in text
     # over the two policies: both +0.25, so the episodes' noise (Var_j 0.25 / 4 scenes) is the floor: se 0.177, 1 df
     assert ("cam-static, over its 2 policies (seeds): after - before +0.250 [-1.996, +2.496] (95 % paired t over the "
-            "policies, 1 df, floored at the episodes' noise); per policy +0.25 +0.25") in text
+            "policies, 1 df, floored at the episodes' noise); per policy +0.25 +0.25; 'before beats after': "
+            "inconclusive (the claims' rule, margin 0.05)") in text
     assert "cam-active-abstr-scratch, over its" not in text  # one policy: nothing to generalise over
     assert "Table-1 variants, all 8 episodes" in text  # cam-static alone: the from-scratch run is not in Table 1
     assert text.splitlines()[-1].startswith("all 12 episodes: before 0.167 after 0.417; paired difference +0.250")
