@@ -30,7 +30,7 @@ from control.envs import OBSERVATION_FIELDS
 from control.experiments.curriculum import load_policy, policy_observation_kwargs
 from control.experiments.eye import eye_by_scenes, eye_markdown, eye_rows
 from control.experiments.grid import machine
-from control.experiments.runs import EVAL_FOLDERS, last_stage_checkpoint, recorded_sim_detector, run_name, split_run_name
+from control.experiments.runs import eval_folder, last_stage_checkpoint, recorded_sim_detector, run_name, split_run_name
 from control.experiments.variants import VARIANTS
 from control.scenes import EVAL_SETS, VALIDATION, check_scenes
 from data.io import replace_atomically, repo_relative, run_info, write_json, write_text
@@ -346,8 +346,7 @@ def default_eval_root(root: Path, cfg: EvalConfig) -> Path:
     """Where a preset's evaluations go by default: <root>/eval on the validation scenes, <root>/eval-test on the test
     scenes, each with -<camera>-camera for another eye (<root>/eval-random-camera, <root>/eval-test-random-camera), so
     that an evaluation on one set of scenes never replaces one on the other."""
-    name = EVAL_FOLDERS[scene_set(cfg)]
-    return Path(root) / (name if cfg.camera is None else f"{name}-{cfg.camera}-camera")
+    return Path(root) / eval_folder(scene_set(cfg), cfg.camera)
 
 
 def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int], cfg: EvalConfig, *,

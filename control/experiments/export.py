@@ -10,14 +10,19 @@ import json
 from pathlib import Path
 from typing import Callable, Sequence
 
+from control.experiments.evaluation import EVAL_CAMERAS
 from control.experiments.grid import merge_cells
 from control.experiments.runs import (
-    EVAL_FOLDERS, RESTORED_POLICY, ExperimentError, read_stage_record, recorded_sim_detector, run_name, stage_dir, stage_finished,
-    stage_policy,
+    EVAL_FOLDERS, RESTORED_POLICY, ExperimentError, eval_folder, read_stage_record, recorded_sim_detector, run_name,
+    stage_dir, stage_finished, stage_policy,
 )
 from control.experiments.variants import GRID, VARIANTS, shared_stages
 from data.io import save_torch, write_bytes, write_json
 
+
+#: Every folder of a preset's evaluations that an export carries: the policies' own eyes on each scene set, and the
+#: same policies with their eye replaced (`control.experiments.evaluation.default_eval_root`).
+EXPORTED_EVAL_FOLDERS = tuple(eval_folder(scenes, camera) for scenes in EVAL_FOLDERS for camera in EVAL_CAMERAS)
 
 #: ``format`` of an actor-only policy.pt (`export_policy`); a full one has no ``format`` key
 ACTOR_ONLY = "actor-only"
@@ -79,8 +84,9 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
     policy (`export_policy`, actor-only: evaluation is all that reads it, unless another variant goes on from the
     last stage; where the last stage has not finished, the full policy of the last finished stage in that stage's
     folder instead, so that `restore_cell` can go on from it), the full policies of the finished stages that
-    another variant takes (`borrow_stages`) in their folders, its evaluations (on the validation and on the test
-    scenes: EVAL_FOLDERS) and, with ``video``, their first episode videos (what exists)."""
+    another variant takes (`borrow_stages`) in their folders, its evaluations (EXPORTED_EVAL_FOLDERS: on the validation
+    and on the test scenes, with its own eye and with another) and, with ``video``, their first episode videos
+    (what exists)."""
     root, dest = Path(root), Path(dest)
     name = run_name(variant, tag)
     run = dest / "rl" / name / f"seed{seed}"
@@ -105,7 +111,7 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
             for old in [run / "policy.pt"] + [run / st.name / "policy.pt" for st in stages]:
                 if old != keep and old not in lent and old.exists():
                     old.unlink()  # one policy per cell: the final one, or the one to go on from
-    for folder in EVAL_FOLDERS.values():  # its evaluations on the validation and on the test scenes
+    for folder in EXPORTED_EVAL_FOLDERS:  # its evaluations on each scene set, with its own eye and another
         ev = Path(folder) / name / f"seed{seed}"
         export_evaluation(root / ev / "eval.json", dest / ev / "eval.json", written)
         if video:
@@ -203,15 +209,16 @@ def restore_export(export: Path, root: Path, tag: str = "", log: Callable[[str],
     """Put back under ``root`` everything that ``export`` (of `export_cell` and `record_cell`) holds, so that a
     grid run in pieces, across checkouts, goes on where the last piece stopped and draws its products from all
     of it: every cell's finished stages and policy (`restore_cell`; nothing over a run of ``root``'s own), its
-    real-detector eval.json of each scene set (EVAL_FOLDERS) where ``root`` has none (`evaluate_runs` then does not evaluate that policy again
-    and Table 1 counts it), and grid.json's cells that ``root``'s record lacks. Returns the export's cells."""
+    real-detector eval.json of each evaluation folder (EXPORTED_EVAL_FOLDERS) where ``root`` has none
+    (`evaluate_runs` then does not evaluate that policy again and Table 1 counts it), and grid.json's cells that
+    ``root``'s record lacks. Returns the export's cells."""
     export, root = Path(export), Path(root)
     cells = exported_cells(export, tag)
     _check_export_json(export, cells, tag)
     for v, s in cells:
         if put_back := restore_cell(export, root, v, s, tag):
             log(f"{v} seed {s}: stages {put_back} put back from {export}; not trained again")
-        for folder in EVAL_FOLDERS.values():
+        for folder in EXPORTED_EVAL_FOLDERS:
             rel = Path(folder) / run_name(v, tag) / f"seed{s}" / "eval.json"
             if not (root / rel).exists():
                 copy_file(export / rel, root / rel, [])
@@ -228,7 +235,7 @@ def _check_export_json(export: Path, cells: list[tuple[str, int]], tag: str) -> 
     for v, s in cells:
         run = Path(run_name(v, tag)) / f"seed{s}"
         files += [export / "rl" / run / st.name / "config.json" for st in VARIANTS[v][1]]
-        files += [export / folder / run / "eval.json" for folder in EVAL_FOLDERS.values()]
+        files += [export / folder / run / "eval.json" for folder in EXPORTED_EVAL_FOLDERS]
     for path in (f for f in files if f.exists()):
         fix = f"restore it from git (git checkout -- {path}) or delete it to export it again"
         try:

@@ -43,6 +43,12 @@ def split_run_name(run: str) -> tuple[str, str]:
 EVAL_FOLDERS = {"validation": "eval", "test": "eval-test"}
 
 
+def eval_folder(scenes: str, camera: str | None = None) -> str:
+    """The folder (EVAL_FOLDERS) of the evaluations on the scene set ``scenes``, with the policies' own eyes (``camera``
+    None) or with the eye replaced by a 'random' or 'static' one: eval-test-random-camera."""
+    return EVAL_FOLDERS[scenes] + (f"-{camera}-camera" if camera else "")
+
+
 def stage_dir(root: Path, variant: str, seed: int, stage: str, tag: str = "") -> Path:
     """<root>/rl/<variant>[+<tag>]/seed<k>/<stage>, ``root`` a preset's artifacts folder (artifacts/<preset>)."""
     return Path(root) / "rl" / run_name(variant, tag) / f"seed{seed}" / stage

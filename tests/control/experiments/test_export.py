@@ -118,9 +118,9 @@ def test_only_finished_shared_stages_are_taken_and_never_over_a_run_of_the_cells
 
 
 def test_the_evaluations_of_both_scene_sets_go_to_the_export_and_come_back(tmp_path):
-    """A cell's evaluation on the validation scenes (eval/) and on the test scenes (eval-test/) are both exported,
-    each into its own folder, with every summary and the real detector's episodes (the simulated detectors' left
-    out, which the file says), and both are put back in a new checkout."""
+    """A cell's evaluations on the validation scenes (eval/) and on the test scenes (eval-test/), with its own eye
+    and with a random one (eval-test-random-camera/), are all exported, each into its own folder, with every summary and the real detector's episodes (the simulated detectors' left
+    out, which the file says), and all are put back in a new checkout."""
     from control.experiments.export import restore_export
 
     root, export, again = tmp_path / "root", tmp_path / "export", tmp_path / "again"
@@ -128,7 +128,7 @@ def test_the_evaluations_of_both_scene_sets_go_to_the_export_and_come_back(tmp_p
         stage_files(stage_dir(root, "cam-static", 0, st), 2, 2)
     records = {folder: {"results": {"real": {"summary": {"success_rate": rate}, "episodes": [{"success": True}]},
                                     "simulated": {"summary": {"success_rate": 1.0}, "episodes": [{"success": True}]}}}
-               for folder, rate in (("eval", 0.5), ("eval-test", 0.25))}
+               for folder, rate in (("eval", 0.5), ("eval-test", 0.25), ("eval-test-random-camera", 0.125))}
     for folder, record in records.items():
         (root / folder / "cam-static" / "seed0").mkdir(parents=True)
         (root / folder / "cam-static" / "seed0" / "eval.json").write_text(json.dumps(record))
