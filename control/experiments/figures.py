@@ -69,6 +69,16 @@ def mean_se(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 50):
     return x, y.mean(axis=0), se
 
 
+def _write_png(fig, path: Path, dpi: int = 110) -> None:
+    """``fig`` as a PNG at ``path``, written atomically, and closed."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    write_bytes(path, buf.getvalue())
+
+
 def figure2(preset: str, root: Path, seeds: list[int], out_dir: Path, tag: str = "") -> list[dict]:
     """Draw the two panels from whatever runs of ``root`` exist (``preset`` names them in the title; ``tag``:
     the runs made with that tag) into <out_dir>/fig2.png and fig2_curves.csv; returns the aggregated curves."""
@@ -99,10 +109,7 @@ def figure2(preset: str, root: Path, seeds: list[int], out_dir: Path, tag: str =
             ax.legend(fontsize=8, loc="upper left")
     fig.suptitle(f"Fig. 2 ({preset} preset{f', runs tagged {tag}' if tag else ''}): mean and standard error over seeds {seeds}")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_bytes(out_dir / "fig2.png", buf.getvalue())
+    _write_png(fig, out_dir / "fig2.png")
     text = io.StringIO()
     w = csv.DictWriter(text, fieldnames=["panel", "curve", "variant", "seeds", "env_steps", "success_mean", "success_se"])
     w.writeheader()
@@ -168,10 +175,7 @@ def eye_figure(eval_root: Path, out_dir: Path, mode: str = "real") -> list[dict]
     fig.suptitle(f"Where the eye goes and what it finds: distractor scenes, {mode} detector (top: episodes binned by "
                  f"the start's occlusion; bottom: all scenes and hidden-start scenes, v < {HIDDEN_START_VISIBLE})")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_bytes(Path(out_dir) / "eye_behaviour.png", buf.getvalue())
+    _write_png(fig, Path(out_dir) / "eye_behaviour.png")
     text = io.StringIO()
     w = csv.DictWriter(text, fieldnames=["run", "occlusion_lo", "occlusion_hi", "episodes", "camera_moved_cm", "success"])
     w.writeheader()
@@ -286,8 +290,5 @@ def eye_swap_figure(study, labels: tuple[str, str], out: Path, mode: str = "real
     fig.suptitle(f"The same policies with two eyes: {labels[0]} and {labels[1]}, {mode} detector, {episodes} "
                  f"distractor scenes per policy (hatched: hidden-start scenes, v < {HIDDEN_START_VISIBLE})")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    write_bytes(Path(out), buf.getvalue())
+    _write_png(fig, Path(out), dpi=100)
     return {"policies": policies, "eyes": eyes}
