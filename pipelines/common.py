@@ -73,7 +73,9 @@ def add_settings_argument(parser, stages: str) -> None:
 
 def add_scenes_argument(parser, default: str) -> None:
     """``--scenes validation|test`` (control.scenes.EVAL_SETS): which scenes the real-detector evaluation plays."""
-    parser.add_argument("--scenes", choices=("validation", "test"), default=default,
+    from control.scenes import EVAL_SETS
+
+    parser.add_argument("--scenes", choices=tuple(EVAL_SETS), default=default,
                         help="validation: scene seeds 20,000 + i, where studies compare settings; test: 50,000 + i, "
                              "which nothing is tuned on, 300 episodes per policy (smoke: 3) unless the episodes are "
                              f"set; evaluations into artifacts/<preset>/eval or eval-test (default: {default})")
