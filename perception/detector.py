@@ -99,11 +99,29 @@ class SimulatedDetectorParams:
     """Resolution the sigma curve is expressed at; other resolutions scale it."""
     source: str = "paper"
     """Where these numbers come from (e.g. 'paper', or the calibration run)."""
+    false_fire_probability: PiecewiseLinear | None = None
+    """f(v): probability that, instead of the cube, the detector fires on a wrong box (IoU < 0.5 with the cube) while
+    the cube is in view; None: it never does (the paper's detector). p(v) + f(v) <= 1."""
+    false_fire_box_error_px: tuple[tuple[float, float, float, float], ...] = ()
+    """The measured wrong fires' boxes minus the cube's amodal box (x1, y1, x2, y2, pixels at image_size_px): a wrong
+    fire draws one of them uniformly."""
 
     def __post_init__(self) -> None:
         p = np.asarray(self.detection_probability.y)
         if np.any(p < 0) or np.any(p > 1):
             raise ValueError(f"detection probabilities must lie in [0, 1], got {p.tolist()}")
+        if self.false_fire_probability is not None:
+            f = self.false_fire_probability
+            if not self.false_fire_box_error_px:
+                raise ValueError("false fires need their box errors (false_fire_box_error_px), measured by `make detector`")
+            if any(len(e) != 4 or not all(math.isfinite(x) for x in e) for e in self.false_fire_box_error_px):
+                raise ValueError("false_fire_box_error_px holds (x1, y1, x2, y2) offsets, four finite numbers each")
+            if np.any(np.asarray(f.y) < 0):
+                raise ValueError(f"false-fire probabilities must be >= 0, got {list(f.y)}")
+            knots = np.union1d(f.v, self.detection_probability.v)
+            total = self.detection_probability(knots) + f(knots)
+            if np.any(total > 1 + 1e-9):
+                raise ValueError(f"p(v) + f(v) must not exceed 1; it reaches {float(total.max()):.3f}")
         if np.any(np.asarray(self.box_sigma_px.y) < 0):
             raise ValueError("box noise sigma must be >= 0")
         if self.image_size_px < 1:
@@ -123,6 +141,9 @@ class SimulatedDetectorParams:
             always_detect_first_frame=bool(d.get("always_detect_first_frame", True)),
             image_size_px=int(d.get("image_size_px", 64)),
             source=str(d.get("source", source)),
+            false_fire_probability=(None if d.get("false_fire_probability") is None else PiecewiseLinear(
+                tuple(d["false_fire_probability"]["v"]), tuple(d["false_fire_probability"]["y"]))),
+            false_fire_box_error_px=tuple(tuple(float(x) for x in e) for e in d.get("false_fire_box_error_px", ())),
         )
 
     @classmethod
@@ -156,7 +177,9 @@ class SimulatedDetectorParams:
 
 class SimulatedDetector:
     """Detects with probability p(v) and returns the amodal box plus N(0, sigma(v)) noise
-    per coordinate (paper Sec. 3). Randomness comes from the generator given at reset."""
+    per coordinate (paper Sec. 3); where the params model false fires, it fires with probability f(v) on a wrong box
+    instead (the cube's box moved by one of the real detector's measured wrong-fire errors). Randomness comes from
+    the generator given at reset."""
 
     def __init__(self, params: SimulatedDetectorParams | None = None):
         self.params = params or SimulatedDetectorParams()
@@ -174,13 +197,19 @@ class SimulatedDetector:
         # Draw both numbers on every call so the stream does not depend on the outcome.
         u = self._rng.uniform()
         noise = self._rng.normal(size=4)
-        if frame.amodal_box_xyxy is None:  # out of view: nothing to detect
+        false_fires = self.params.false_fire_probability
+        # (a third number only where false fires are modelled: the paper's detector keeps its stream)
+        wrong = None if false_fires is None else int(self._rng.integers(len(self.params.false_fire_box_error_px)))
+        if frame.amodal_box_xyxy is None:  # out of view: nothing to detect (the real one does not fire there either)
             return MISS
         v = float(frame.visible_fraction)
         p = float(self.params.detection_probability(v))
-        if not ((first and self.params.always_detect_first_frame) or u < p):
-            return MISS
         scale = frame.image.shape[0] / self.params.image_size_px
-        sigma = float(self.params.box_sigma_px(v)) * scale
-        box = np.asarray(frame.amodal_box_xyxy, dtype=float) + sigma * noise
-        return Detection(True, box, 1.0)
+        if (first and self.params.always_detect_first_frame) or u < p:
+            sigma = float(self.params.box_sigma_px(v)) * scale
+            box = np.asarray(frame.amodal_box_xyxy, dtype=float) + sigma * noise
+            return Detection(True, box, 1.0)
+        if false_fires is not None and u < p + float(false_fires(v)):
+            error = np.asarray(self.params.false_fire_box_error_px[wrong], dtype=float) * scale
+            return Detection(True, np.asarray(frame.amodal_box_xyxy, dtype=float) + error, 1.0)
+        return MISS

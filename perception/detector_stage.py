@@ -240,10 +240,13 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
 
 
 def headline_metrics(result: dict) -> dict:
-    """What `make detector` prints of metrics.json: AP overall, at v >= 0.3 and by visibility bin, and the
-    inference time."""
+    """What `make detector` prints of metrics.json: AP overall, at v >= 0.3 and by visibility bin, the detection rate
+    at v >= 0.3 and the wrong fires per in-view frame at the threshold (AP ranks low-scored hits above rare wrong fires,
+    so it hides misses at the operating point), and the inference time."""
     o = result["coco"]
     return {"AP": o["overall"], "AP_v>=0.3": o["v_at_least_0.3"], **{k: v for k, v in o.items() if k.startswith("v_0")},
+            "detection_rate_v>=0.3": result.get("detection_rate_v_at_least_0.3"),
+            "wrong_fire_rate": result.get("wrong_fire_rate"),
             "inference_ms_per_image": result["inference_ms_per_image"]}
 
 
@@ -303,10 +306,17 @@ def evaluate_and_calibrate(model, model_cfg: DetectorModelConfig, val: CocoCubeD
         "fires_on_negatives_rate": fp_neg, "inference_ms_per_image": round(ms_per_image, 1),
         "lift_error_m_detected": {"median": float(np.median(lifts)) if lifts else None, "n": len(lifts)},
         "calibration": {"p_v": params.detection_probability.v, "p": params.detection_probability.y,
-                        "sigma_v": params.box_sigma_px.v, "sigma_px": params.box_sigma_px.y},
+                        "sigma_v": params.box_sigma_px.v, "sigma_px": params.box_sigma_px.y,
+                        "false_fire_v": None if params.false_fire_probability is None else params.false_fire_probability.v,
+                        "false_fire": None if params.false_fire_probability is None else params.false_fire_probability.y},
     }
+    # the operating point as the loop sees it: cubes in view at v >= 0.3 detected, and wrong fires per in-view frame
+    v03 = [o for o in outcomes if o["visible_fraction"] >= 0.3]
+    result["detection_rate_v_at_least_0.3"] = float(np.mean([o["detected"] for o in v03])) if v03 else None
+    result["wrong_fire_rate"] = float(np.mean([o["fired"] and not o["detected"] for o in outcomes])) if outcomes else None
     result["threshold_sweep"] = threshold_sweep(coco_val, preds, lift_plane_z)
     result["detection_by_size_v_at_least_0.9"] = detection_by_size(coco_val, outcomes)
+    result["detection_by_size_v_at_least_0.3"] = detection_by_size(coco_val, outcomes, min_visible=0.3)
     plot_detection_rate(table, params, out / "detection_rate_vs_v.png")
     plot_predictions(val, preds, coco_val, threshold, out / "predictions.png")
     return result

@@ -505,10 +505,12 @@ def _pav(y: np.ndarray, w: np.ndarray, increasing: bool = True) -> np.ndarray:
 
 def calibrate(outcomes: list[dict], score_threshold: float, n_bins: int = 10, min_per_bin: int = 5,
               source: str = "calibration") -> SimulatedDetectorParams:
-    """Fit p(v) (monotone non-decreasing, every in-view image included, negatives too) and
-    sigma(v) (monotone non-increasing std of the box coordinates of correct detections)."""
+    """Fit p(v) (monotone non-decreasing, every in-view image included, negatives too),
+    sigma(v) (monotone non-increasing std of the box coordinates of correct detections), and the false fires:
+    f(v), the rate per bin of fires on a wrong box (IoU < 0.5 with the cube), at most 1 - p(v), with the wrong boxes'
+    errors as measured (the simulated detector draws one of them)."""
     edges = np.linspace(0, 1, n_bins + 1)
-    centres, rates, weights, sig_c, sig, sig_w = [], [], [], [], [], []
+    centres, rates, weights, sig_c, sig, sig_w, wrong_rates = [], [], [], [], [], [], []
     for lo, hi in zip(edges[:-1], edges[1:]):
         sel = [o for o in outcomes if lo <= o["visible_fraction"] < hi or (hi == 1.0 and o["visible_fraction"] == 1.0)]
         if len(sel) < min_per_bin:
@@ -516,6 +518,7 @@ def calibrate(outcomes: list[dict], score_threshold: float, n_bins: int = 10, mi
         c = float(np.mean([o["visible_fraction"] for o in sel]))
         centres.append(c)
         rates.append(np.mean([o["detected"] for o in sel]))
+        wrong_rates.append(np.mean([o["fired"] and not o["detected"] for o in sel]))
         weights.append(len(sel))
         errs = np.array([o["box_error_px"] for o in sel if o["detected"]])
         if len(errs) >= min_per_bin:
@@ -532,9 +535,16 @@ def calibrate(outcomes: list[dict], score_threshold: float, n_bins: int = 10, mi
         sigma = PiecewiseLinear(tuple(sig_c), tuple(float(x) for x in s))
     else:
         sigma = PiecewiseLinear((0.0, 1.0), (1.0, 0.0))
+    wrong_errors = tuple(tuple(float(x) for x in o["box_error_px"]) for o in outcomes if o["fired"] and not o["detected"])
+    false_fires = None
+    if wrong_errors:
+        f = np.minimum(np.array(wrong_rates), 1 - p)
+        false_fires = PiecewiseLinear(tuple(centres), tuple(float(x) for x in f))
     return SimulatedDetectorParams(
         detection_probability=PiecewiseLinear(tuple(float(x) for x in v_knots), tuple(float(x) for x in p_knots)),
         box_sigma_px=sigma,
         always_detect_first_frame=False,
         source=f"{source} (score threshold {score_threshold})",
+        false_fire_probability=false_fires,
+        false_fire_box_error_px=wrong_errors,
     )

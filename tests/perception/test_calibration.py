@@ -22,9 +22,10 @@ def test_calibration_recovers_a_known_detector():
     outcomes = []
     for v in rng.uniform(0, 1, 20_000):
         d = det.detect(Frame(np.zeros((64, 64, 3), np.uint8), gt, float(v)))
-        outcomes.append({"visible_fraction": float(v), "detected": d.detected,
+        outcomes.append({"visible_fraction": float(v), "detected": d.detected, "fired": d.detected,
                          "box_error_px": (d.box_xyxy - gt).tolist() if d.detected else None})
     fitted = calibrate(outcomes, score_threshold=0.9)
+    assert fitted.false_fire_probability is None and fitted.false_fire_box_error_px == ()  # it never fired wrongly
     v = np.linspace(0.05, 0.95, 10)  # the bin centres: ~2000 outcomes each
     # Measured (seeds 0-3): at most 0.014 off at the bin centres; the binomial standard error of a
     # bin is at most sqrt(0.25 / 2000) = 0.011. 0.04 leaves room for that noise while a fit that is
@@ -35,6 +36,62 @@ def test_calibration_recovers_a_known_detector():
     # measured: within 0.015 px of the truth
     np.testing.assert_allclose(s, 2.0 * (1 - np.array([0.25, 0.55, 0.85])), atol=0.05)
     assert fitted.always_detect_first_frame is False
+
+
+def test_calibration_recovers_the_false_fires_of_a_detector_that_fires_on_wrong_boxes():
+    """A detector that fires on a wrong box at rate f(v) (more often the more the cube is hidden) comes back with
+    that f(v), its wrong boxes' errors as measured, and a simulated detector that fires wrongly as often."""
+    from perception.detector_train import iou_xyxy
+
+    errors = ((20.0, 0.0, 20.0, 0.0), (-15.0, 5.0, -15.0, 5.0))
+    truth = SimulatedDetectorParams(always_detect_first_frame=False, box_sigma_px=PiecewiseLinear((0.0,), (0.0,)),
+                                    false_fire_probability=PiecewiseLinear((0.0, 1.0), (0.08, 0.0)),
+                                    false_fire_box_error_px=errors)
+    gt = np.array([20.0, 20.0, 31.0, 31.0])
+
+    def outcomes_of(params, n, seed):
+        det, rng = SimulatedDetector(params), np.random.default_rng(seed)
+        det.reset(rng)
+        out = []
+        for v in rng.uniform(0, 1, n):
+            d = det.detect(Frame(np.zeros((64, 64, 3), np.uint8), gt, float(v)))
+            hit = d.detected and iou_xyxy(d.box_xyxy, gt) >= 0.5
+            out.append({"visible_fraction": float(v), "fired": d.detected, "detected": hit,
+                        "box_error_px": (d.box_xyxy - gt).tolist() if d.detected else None})
+        return out
+
+    outcomes = outcomes_of(truth, 20_000, 0)
+    fitted = calibrate(outcomes, score_threshold=0.9)
+    v = np.linspace(0.05, 0.95, 10)
+    # ~2000 outcomes a bin: binomial standard error <= sqrt(0.08 * 0.92 / 2000) = 0.006; a fit off by 0.04 fails
+    assert np.max(np.abs(fitted.false_fire_probability(v) - truth.false_fire_probability(v))) < 0.02
+    assert set(fitted.false_fire_box_error_px) == set(errors)
+    assert np.all(fitted.detection_probability(v) + fitted.false_fire_probability(v) <= 1)
+    again = outcomes_of(fitted, 20_000, 1)
+    rate = lambda outs: np.mean([o["fired"] and not o["detected"] for o in outs])
+    assert abs(rate(again) - rate(outcomes)) < 0.01  # both ~0.04 = the mean of f over v
+
+
+def test_false_fires_never_happen_out_of_view_and_round_trip_through_json(tmp_path):
+    import pytest
+
+    params = SimulatedDetectorParams(detection_probability=PiecewiseLinear((0.0,), (0.0,)),
+                                     false_fire_probability=PiecewiseLinear((0.0,), (0.5,)),
+                                     false_fire_box_error_px=((9.0, 9.0, 9.0, 9.0),), always_detect_first_frame=False)
+    det = SimulatedDetector(params)
+    det.reset(np.random.default_rng(0))
+    image = np.zeros((128, 128, 3), np.uint8)  # twice the calibration's resolution: errors scale with it
+    assert not any(det.detect(Frame(image, None, 0.0)).detected for _ in range(200))
+    gt = np.array([40.0, 40.0, 62.0, 62.0])
+    boxes = [d.box_xyxy for d in (det.detect(Frame(image, gt, 0.0)) for _ in range(400)) if d.detected]
+    assert 150 < len(boxes) < 250  # p(0) = 0, f = 0.5
+    np.testing.assert_allclose(boxes[0], gt + 18.0)
+    params.to_json(tmp_path / "c.json")
+    assert SimulatedDetectorParams.from_json(tmp_path / "c.json") == params
+    with pytest.raises(ValueError, match="must not exceed 1"):
+        SimulatedDetectorParams(false_fire_probability=PiecewiseLinear((0.0,), (0.2,)), false_fire_box_error_px=((1, 1, 1, 1),))
+    with pytest.raises(ValueError, match="need their box errors"):
+        SimulatedDetectorParams(false_fire_probability=PiecewiseLinear((0.0,), (0.01,)))
 
 
 def test_coco_ap_is_one_for_perfect_predictions_and_zero_for_none():
