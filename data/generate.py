@@ -40,7 +40,8 @@ class DatasetConfig:
     n_val: int = 2000
     seed: int = 0
     min_amodal_area_px: int = 50
-    """Images whose cube covers fewer amodal pixels are negatives (no annotation)."""
+    """Images whose cube covers fewer amodal pixels are negatives (no annotation): the paper's 50; the cpu and smoke
+    presets annotate cubes down to 5 px, so that their detector learns to find far cubes in plain view (docs/deviations.md)."""
     min_visible_fraction: float = 0.1
     """...and so are images whose cube is less visible than this."""
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -67,8 +68,8 @@ class DatasetConfig:
 
 #: `make dataset PRESET=...`
 DATASET_PRESETS = {
-    "smoke": DatasetConfig(n_train=48, n_val=16),
-    "cpu": DatasetConfig(n_train=8000, n_val=2000),
+    "smoke": DatasetConfig(n_train=48, n_val=16, min_amodal_area_px=5),
+    "cpu": DatasetConfig(n_train=8000, n_val=2000, min_amodal_area_px=5),
     "paper": DatasetConfig(n_train=8000, n_val=2000),
 }
 

@@ -27,6 +27,15 @@ def box_area(box_xyxy: np.ndarray) -> np.ndarray:
     return np.clip(b[..., 2] - b[..., 0], 0, None) * np.clip(b[..., 3] - b[..., 1], 0, None)
 
 
+def iou_xyxy(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boxes."""
+    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
+    x2, y2 = min(a[2], b[2]), min(a[3], b[3])
+    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
 def mask_to_box_xyxy(mask: np.ndarray) -> np.ndarray | None:
     """Tight box of a boolean (H, W) mask in pixel-edge coordinates; None if the mask is empty."""
     rows = np.flatnonzero(mask.any(axis=1))

@@ -34,6 +34,7 @@ from control.experiments.runs import eval_folder, last_stage_checkpoint, recorde
 from control.experiments.variants import VARIANTS
 from control.scenes import EVAL_SETS, VALIDATION, check_scenes
 from data.io import replace_atomically, repo_relative, run_info, write_json, write_text
+from perception.boxes import iou_xyxy
 from perception.detector import Detection, Frame, SimulatedDetector, SimulatedDetectorParams
 from perception.devices import resolve_device
 
@@ -103,19 +104,37 @@ class EvalConfig:
 EVAL_PRESETS = {"smoke": EvalConfig(episodes=3, videos=1), "cpu": EvalConfig(), "paper": EvalConfig()}
 
 
+#: a detection is of the cube when its box overlaps the cube's amodal box by at least this IoU (as in `make detector`)
+IOU_MATCH = 0.5
+#: the visibility above which the in-loop detection rate is counted (`make detector`'s "v >= 0.3")
+VISIBLE_V = 0.3
+
+
 class RecordingDetector:
-    """Passes detections through and keeps the last one (for drawing the box in videos)."""
+    """Passes detections through, keeps the last one (for drawing the box in videos) and counts, against the frame's
+    ground truth, how the detector does in the loop: ``frames``, ``wrong`` (fires whose box misses the cube, IoU <
+    0.5, or with the cube out of view), ``visible`` (frames with the cube at v >= 0.3) and ``visible_missed`` (of
+    those, the ones without a detection of the cube)."""
 
     def __init__(self, inner):
         self.inner, self.last = inner, None
+        self.frames = self.wrong = self.visible = self.visible_missed = 0
 
     def reset(self, rng: np.random.Generator) -> None:
         self.inner.reset(rng)
         self.last = None
+        self.frames = self.wrong = self.visible = self.visible_missed = 0
 
     def detect(self, frame: Frame) -> Detection:
-        self.last = self.inner.detect(frame)
-        return self.last
+        self.last = d = self.inner.detect(frame)
+        truth = frame.amodal_box_xyxy
+        hit = d.detected and truth is not None and iou_xyxy(d.box_xyxy, truth) >= IOU_MATCH
+        self.frames += 1
+        self.wrong += int(d.detected and not hit)
+        if truth is not None and frame.visible_fraction >= VISIBLE_V:
+            self.visible += 1
+            self.visible_missed += int(not hit)
+        return d
 
 
 # ---------------------------------------------------------------------------------------- episodes
@@ -158,7 +177,10 @@ def run_episode(env, agent, seed: int, recorder: RecordingDetector, video: list 
             # where the eye went: the cube's visible fraction at the start, the camera's net and total xy moves
             "start_visible_fraction": start_visible,
             "camera_displacement_m": float(np.linalg.norm(path[-1] - path[0])),
-            "camera_travel_m": float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())}
+            "camera_travel_m": float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()),
+            # the detector in the loop, against the truth (RecordingDetector)
+            "frames": recorder.frames, "wrong_fires": recorder.wrong,
+            "visible_frames": recorder.visible, "visible_missed": recorder.visible_missed}
 
 
 def summarize(episodes: list[dict]) -> dict:
@@ -166,7 +188,19 @@ def summarize(episodes: list[dict]) -> dict:
     return {"episodes": len(episodes), "success_rate": float(s.mean()),
             "success_se": float(s.std(ddof=1) / np.sqrt(len(s))) if len(s) > 1 else 0.0,
             **{k: float(np.mean([e[k] for e in episodes]))
-               for k in ("return", "length", "detection_rate", "visible_fraction", "estimate_error_m")}}
+               for k in ("return", "length", "detection_rate", "visible_fraction", "estimate_error_m")},
+            **loop_detection(episodes)}
+
+
+def loop_detection(episodes: list[dict]) -> dict:
+    """The detector as the loop saw it, pooled over the episodes' frames: the wrong fires per frame and the detection
+    rate of the cube at v >= 0.3 (`make detector`'s two operating-point numbers, on the policy's own views); None
+    for records written before they were counted."""
+    if not episodes or any("frames" not in e for e in episodes):
+        return {"wrong_fire_rate": None, "detection_rate_v_at_least_0.3": None}
+    frames, visible = sum(e["frames"] for e in episodes), sum(e["visible_frames"] for e in episodes)
+    return {"wrong_fire_rate": sum(e["wrong_fires"] for e in episodes) / frames if frames else None,
+            "detection_rate_v_at_least_0.3": 1 - sum(e["visible_missed"] for e in episodes) / visible if visible else None}
 
 
 # ---------------------------------------------------------------------------------------- videos
@@ -256,7 +290,8 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
                          "eye": eye_by_scenes(episodes), "episodes": episodes}
         s, hidden = results[mode]["summary"], results[mode]["eye"]["hidden start"]
         log(f"  {mode:10s} success {s['success_rate']:.2f} +- {s['success_se']:.2f}  detection rate "
-            f"{s['detection_rate']:.2f}  estimate error {100 * s['estimate_error_m']:.1f} cm  ({s['wall_s']:.0f} s)"
+            f"{s['detection_rate']:.2f} (at v >= {VISIBLE_V} {s['detection_rate_v_at_least_0.3']:.3f}, wrong fires "
+            f"{s['wrong_fire_rate']:.3f})  estimate error {100 * s['estimate_error_m']:.1f} cm  ({s['wall_s']:.0f} s)"
             + (f"; hidden start ({hidden['episodes']}): ever detected {hidden['ever_detected']:.2f}, first detection "
                f"at step {_step(hidden['first_detection_median'])} (median)" if hidden["episodes"] else ""))
     trained_with = recorded_sim_detector(record)

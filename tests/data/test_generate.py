@@ -97,3 +97,18 @@ def test_bad_datasets_are_refused_with_the_fix(dataset, tmp_path):
     (broken / "dataset.json").write_text(json.dumps({"nope": 1}))
     with pytest.raises(DatasetError, match="not a well-formed dataset"):
         open_dataset(broken)
+
+
+def test_the_cpu_preset_annotates_a_far_cube_in_plain_view_that_the_paper_rule_leaves_a_negative():
+    """Image 9 of the cpu dataset (seed 0): the cube fully visible, 10 amodal pixels. The paper's 50-px rule made it a
+    negative, which taught the detector to ignore every far cube (detection rate 0.0 under 50 px)."""
+    from control.sim import PushWorld
+    from data.generate import DATASET_PRESETS, render_example
+
+    cpu = DATASET_PRESETS["cpu"]
+    world = PushWorld(cpu.world)
+    _, record = render_example(world, cpu, 9)
+    assert record["visible_fraction"] == 1.0 and 5 <= record["amodal_area"] < 50
+    assert record["annotation"] is not None and record["annotation"]["bbox"] == record["amodal_bbox"]
+    _, as_paper = render_example(world, replace(cpu, min_amodal_area_px=50), 9)
+    assert as_paper["annotation"] is None and as_paper["amodal_area"] == record["amodal_area"]

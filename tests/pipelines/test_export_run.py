@@ -41,6 +41,17 @@ def test_an_exported_policy_loads_through_load_policy_and_acts_as_the_checkpoint
     assert sorted(p.name for p in (tmp_path / "one").iterdir()) == ["config.json", "policy.pt", "progress.csv"]
     alone, _ = load_policy(tmp_path / "one" / "policy.pt", env)
     np.testing.assert_array_equal(alone.act(*args, explore=False), original.act(*args, explore=False))
+    # a full export compacted in place (`export_run --compact`): smaller, actor-only, the same actions
+    full = tmp_path / "full"
+    assert export_run.main([str(stage), str(full), "--full"]) == 0
+    size = (full / "policy.pt").stat().st_size
+    assert export_run.main(["--compact", str(full / "policy.pt")]) == 0
+    assert (full / "policy.pt").stat().st_size < size / 2
+    assert torch.load(full / "policy.pt", weights_only=True)["format"] == "actor-only"
+    compacted, _ = load_policy(full / "policy.pt", env)
+    np.testing.assert_array_equal(compacted.act(*args, explore=False), original.act(*args, explore=False))
+    assert export_run.main(["--compact", str(full / "policy.pt")]) == 0  # already compact: left as it is
+    assert export_run.main(["--compact", str(tmp_path / "none.pt")]) == 2
     older, rec = load_policy(REPO / "results/cpu/rl/cam-static/seed0/policy.pt", env)
     assert older.cfg.image_merge == "after_first" and rec["variant"] == "cam-static"
     assert np.all(np.abs(older.act(*args, explore=False)) <= 1)

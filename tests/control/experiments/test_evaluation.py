@@ -33,6 +33,36 @@ def test_same_seed_gives_the_same_episode_and_the_video_has_a_frame_per_step(tmp
     assert a["camera_displacement_m"] == 0 and a["camera_travel_m"] == 0  # cam-static: the eye never moves
 
 
+def test_the_recorder_counts_the_loops_wrong_fires_and_visible_misses_against_the_truth():
+    """A fire on the cube's box is a hit; one beside it (IoU < 0.5) or with the cube out of view is a wrong fire; a
+    frame with the cube at v >= 0.3 and no hit is a visible miss; a hidden cube missed is neither."""
+    from perception.detector import MISS, Detection, Frame
+
+    cube = np.array([20.0, 20.0, 30.0, 30.0])
+    answers = iter([Detection(True, cube + 1, 1.0), Detection(True, cube + 8, 1.0), MISS, MISS,
+                    Detection(True, cube, 1.0)])
+
+    class Scripted:
+        def reset(self, rng):
+            pass
+
+        def detect(self, frame):
+            return next(answers)
+
+    rec = ev.RecordingDetector(Scripted())
+    rec.reset(np.random.default_rng(0))
+    image = np.zeros((64, 64, 3), np.uint8)
+    for truth, v in ((cube, 0.9), (cube, 0.9), (cube, 0.9), (cube, 0.1), (None, 0.0)):
+        rec.detect(Frame(image, truth, v))
+    assert (rec.frames, rec.wrong, rec.visible, rec.visible_missed) == (5, 2, 3, 2)
+    episodes = [{"frames": 5, "wrong_fires": 2, "visible_frames": 3, "visible_missed": 2},
+                {"frames": 5, "wrong_fires": 0, "visible_frames": 1, "visible_missed": 0}]
+    assert ev.loop_detection(episodes) == {"wrong_fire_rate": 0.2, "detection_rate_v_at_least_0.3": 0.5}
+    assert ev.loop_detection([{"success": True}])["wrong_fire_rate"] is None  # a record from before the counts
+    rec.reset(np.random.default_rng(0))
+    assert (rec.frames, rec.wrong, rec.visible, rec.visible_missed) == (0, 0, 0, 0)
+
+
 def test_the_eye_record_measures_the_cameras_moves(tmp_path):
     """A random camera moves: its net move is at most its travel, which is at most 20 steps of the largest move."""
     ck = checkpoint(tmp_path, "cam-random")
