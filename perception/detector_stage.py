@@ -363,7 +363,8 @@ def evaluate_snapshots(run_dir: Path, val: CocoCubeDataset, threshold: float, li
 
 
 def plot_detection_rate(table: list[dict], params, path: Path) -> None:
-    """Measured detection rate against v (marker size ~ n), the fitted p(v) and the paper's curve."""
+    """Measured detection rate against v (marker size ~ n), the fitted p(v) and the paper's curve; where the
+    calibration has false fires, their measured rate and f(v) too (x10)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -379,6 +380,10 @@ def plot_detection_rate(table: list[dict], params, path: Path) -> None:
     ax.plot(v, paper_detection_curve()(v), "k--", label="paper p(v) = min(4.6v, 0.1v+0.9)")
     ax.plot(v, params.detection_probability(v), "C1-", label="fitted p(v)")
     ax.scatter(xs, ys, s=[max(8, n / 4) for n in ns], c="C0", label="measured (val), size ~ n", zorder=3)
+    if params.false_fire_probability is not None:  # the wrong fires, x10 to be seen beside p(v)
+        ff = [10 * r["false_fire_rate"] for r in table if r["detection_rate"] is not None]
+        ax.plot(v, 10 * params.false_fire_probability(v), "C3-", lw=1, label="fitted false fires f(v), x10")
+        ax.scatter(xs, ff, s=10, c="C3", marker="x", label="measured wrong fires (val), x10", zorder=3)
     ax.set_xlabel("visible fraction v")
     ax.set_ylabel("detection rate")
     ax.set_ylim(-0.02, 1.05)
