@@ -290,8 +290,8 @@ def evaluate_policy(checkpoint: Path, detectors: dict, cfg: EvalConfig, out_dir:
                          "eye": eye_by_scenes(episodes), "episodes": episodes}
         s, hidden = results[mode]["summary"], results[mode]["eye"]["hidden start"]
         log(f"  {mode:10s} success {s['success_rate']:.2f} +- {s['success_se']:.2f}  detection rate "
-            f"{s['detection_rate']:.2f} (at v >= {VISIBLE_V} {s['detection_rate_v_at_least_0.3']:.3f}, wrong fires "
-            f"{s['wrong_fire_rate']:.3f})  estimate error {100 * s['estimate_error_m']:.1f} cm  ({s['wall_s']:.0f} s)"
+            f"{s['detection_rate']:.2f} (at v >= {VISIBLE_V} {_rate(s['detection_rate_v_at_least_0.3'])}, wrong fires "
+            f"{_rate(s['wrong_fire_rate'])})  estimate error {100 * s['estimate_error_m']:.1f} cm  ({s['wall_s']:.0f} s)"
             + (f"; hidden start ({hidden['episodes']}): ever detected {hidden['ever_detected']:.2f}, first detection "
                f"at step {_step(hidden['first_detection_median'])} (median)" if hidden["episodes"] else ""))
     trained_with = recorded_sim_detector(record)
@@ -444,6 +444,11 @@ def write_eye_table(evals: list[dict], out_dir: Path, settings: dict | None = No
     write_json(Path(out_dir) / "eye.json", {"settings": settings, "mode": "real", "rows": rows}, indent=1)
     write_text(Path(out_dir) / "eye.md", eye_markdown(rows, "real"))
     return rows
+
+
+def _rate(x: float | None) -> str:
+    """A rate of the log line; '-' where nothing was counted (no frame with the cube at v >= 0.3)."""
+    return "-" if x is None else f"{x:.3f}"
 
 
 def _step(median: float | None) -> str:
