@@ -310,10 +310,10 @@ def evaluate_and_calibrate(model, model_cfg: DetectorModelConfig, val: CocoCubeD
                         "false_fire_v": None if params.false_fire_probability is None else params.false_fire_probability.v,
                         "false_fire": None if params.false_fire_probability is None else params.false_fire_probability.y},
     }
-    # the operating point as the loop sees it: cubes in view at v >= 0.3 detected, and wrong fires per in-view frame
-    v03 = [o for o in outcomes if o["visible_fraction"] >= 0.3]
-    result["detection_rate_v_at_least_0.3"] = float(np.mean([o["detected"] for o in v03])) if v03 else None
-    result["wrong_fire_rate"] = float(np.mean([o["fired"] and not o["detected"] for o in outcomes])) if outcomes else None
+    # the operating point as the loop sees it: the sweep's row at the threshold
+    point = threshold_sweep(coco_val, preds, lift_plane_z, thresholds=(threshold,))[0]
+    result["detection_rate_v_at_least_0.3"] = point["detection_rate_v_at_least_0.3"]
+    result["wrong_fire_rate"] = point["wrong_fire_rate"]
     result["threshold_sweep"] = threshold_sweep(coco_val, preds, lift_plane_z)
     result["detection_by_size_v_at_least_0.9"] = detection_by_size(coco_val, outcomes)
     result["detection_by_size_v_at_least_0.3"] = detection_by_size(coco_val, outcomes, min_visible=0.3)
