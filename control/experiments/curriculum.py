@@ -264,6 +264,14 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         check_same_detector(run_dir, det_record)
         if i <= restored_upto:
             summary.append(_restored_summary(run_dir, st.name, variant))
+            want = stage_loop_config(preset_cfg, st, VARIANTS[variant][0] == "state", overrides).epochs
+            if summary[-1]["epochs"] < want:  # a put-back stage has no checkpoint to go on from
+                n = summary[-1]["epochs"]
+                raise ExperimentError(
+                    f"{run_dir}: stage {st.name} was put back from an export (or taken from another variant) with "
+                    f"{n} epochs, and the {preset} preset now trains {want}; a stage without its checkpoint cannot "
+                    f"train further. Export this grid into a new folder (make paper ARGS='--export NEW_FOLDER'), "
+                    f"or train at the export's epochs (--set stage_epochs.{st.name}={n})")
             log(f"stage {st.name} finished in an earlier checkout (put back from its export); skipping"
                 if "trained_by" not in summary[-1] else
                 f"stage {st.name} is {summary[-1]['trained_by']}'s (the same run, taken from it); skipping")

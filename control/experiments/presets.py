@@ -67,12 +67,13 @@ PRESET_CONFIGS = {
         state_agent=STATE_AGENT, state_ddpg=replace(TUNED_DDPG, batch_size=256),
         state_loop=LoopConfig(epochs=40, cycles_per_epoch=10, episodes_per_cycle=10, updates_per_cycle=40, n_envs=2,
                               eval_episodes=20),
-        # 12 epochs (~48k env steps) for the first stage, 5 for each later one, 10 for the distractor stage
-        # (its curves still rose after 5: docs/experiments.md). The first stage updates twice as often per env step (80
+        # 12 epochs (~48k env steps) for the first stage, 5 for each later one, 20 for the distractor stage
+        # (its curves still rose after 5, and against the 5-px detector's calibration after 10: docs/experiments.md,
+        # "A longer distractor stage"). The first stage updates twice as often per env step (80
         # per cycle, the state learner's 0.2 updates per step: >= 0.9 at 32-33k env steps instead of 0.59-0.76
         # after 45k; docs/experiments.md, "The learner on the first curriculum stage"); later stages start from its weights and keep 40.
         finetune_epochs=5,
-        stage_loop={"static-nodistr": {"updates_per_cycle": 80}, "distractors": {"epochs": 10}},
+        stage_loop={"static-nodistr": {"updates_per_cycle": 80}, "distractors": {"epochs": 20}},
         # the occlusion-calibrated simulated detector of `make detector` where it exists (docs/experiments.md,
         # "Training with the calibrated simulated detector"); a run that has trained keeps the one it began with
         sim_detector="auto",

@@ -3,6 +3,7 @@
 import json
 
 import gymnasium as gym
+import pytest
 import torch
 
 from control.experiments import curriculum
@@ -10,7 +11,7 @@ from control.experiments.curriculum import load_policy, train_curriculum
 from control.experiments.export import borrow_stages, export_cell, export_results, restore_cell
 from control.experiments.figures import figure2
 from control.experiments.runs import (
-    RESTORED_POLICY, last_stage_checkpoint, read_stage_record, recorded_sim_detector, run_name, stage_dir,
+    RESTORED_POLICY, ExperimentError, last_stage_checkpoint, read_stage_record, recorded_sim_detector, run_name, stage_dir,
 )
 from tests.control.experiments.run_folders import checkpoint, exported_cell, progress, stage_files
 
@@ -51,6 +52,18 @@ def test_a_finished_cell_of_an_export_is_put_back_and_its_stages_are_not_trained
     assert last.name == RESTORED_POLICY and last.read_bytes() == (export / "rl/cam-static/seed0/policy.pt").read_bytes()
     agent, record = load_policy(last, gym.make("control.envs:OccludedPush-v0"))
     assert record["variant"] == "cam-static"
+
+
+def test_a_put_back_stage_with_fewer_epochs_than_the_preset_trains_is_refused_not_counted_finished(tmp_path):
+    """An export of a preset that trained a stage fewer epochs (2 here) than the command's (3) cannot go on (it
+    has no checkpoint), and must not stand in Table 1 as the preset's cell: refused with the two ways out."""
+    root, export = tmp_path / "root", tmp_path / "export"
+    exported_cell(export, "cam-static", 0, 2, checkpoint(tmp_path))
+    assert restore_cell(export, root, "cam-static", 0) == ["static-nodistr", "distractors"]
+    with pytest.raises(ExperimentError, match=r"stage distractors was put back .* with 2 epochs, and the smoke "
+                                              r"preset now trains 3.*--export NEW_FOLDER.*stage_epochs.distractors=2"):
+        train_curriculum("cam-static", "smoke", 0, root, settings=["stage_epochs.distractors=3"], progress=None,
+                         log=lambda _: None)
 
 
 def test_a_cell_exported_mid_curriculum_goes_on_from_its_last_finished_stage(tmp_path, capsys):

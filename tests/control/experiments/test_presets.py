@@ -31,8 +31,8 @@ def test_stage_loop_sets_one_stages_loop_fields_and_bad_entries_are_refused():
     cpu = PRESET_CONFIGS["cpu"]
     static, active, distr = VARIANTS["cam-active-abstr"][1]
     loops = [stage_loop_config(cpu, st) for st in (static, active, distr)]
-    # the cpu preset: the first stage updates twice as often, the distractor stage trains 10 epochs
-    assert [(lc.epochs, lc.updates_per_cycle) for lc in loops] == [(12, 80), (5, 40), (10, 40)]
+    # the cpu preset: the first stage updates twice as often, the distractor stage trains 20 epochs
+    assert [(lc.epochs, lc.updates_per_cycle) for lc in loops] == [(12, 80), (5, 40), (20, 40)]
     assert stage_loop_config(cpu, static, overrides={"updates_per_cycle": 8}).updates_per_cycle == 8
     p = apply_settings(cpu, ["stage_epochs.distractors=7", "stage_loop.active-nodistr.updates_per_cycle=60"])
     assert stage_loop_config(p, distr).epochs == 7
@@ -59,9 +59,9 @@ def test_the_from_scratch_baseline_collects_as_many_env_steps_as_the_curriculum_
             # the curriculum's episodes, rounded up to whole epochs
             assert curriculum <= training_episodes(own) < curriculum + per_epoch, name
     cpu = PRESET_CONFIGS["cpu"]
-    assert stage_loop_config(cpu, scratch).epochs == 12 + 5 + 10  # every stage of the cpu curriculum: 200 episodes an epoch
+    assert stage_loop_config(cpu, scratch).epochs == 12 + 5 + 20  # every stage of the cpu curriculum: 200 episodes an epoch
     assert stage_loop_config(cpu, scratch, overrides={"epochs": 2}).epochs == 2  # a run's --epochs wins
-    assert stage_loop_config(cpu, VARIANTS["cam-active-abstr"][1][2]).epochs == 10  # the curriculum's own stage keeps its
+    assert stage_loop_config(cpu, VARIANTS["cam-active-abstr"][1][2]).epochs == 20  # the curriculum's own stage keeps its
 
 
 def test_a_setting_of_the_wrong_type_names_the_fields_type():
