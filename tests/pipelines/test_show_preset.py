@@ -58,7 +58,7 @@ def test_show_preset_prints_the_presets_numbers(capsys):
     groups = _shown(capsys, ["--preset", "cpu"])
     assert groups["dataset"]["dataset.n_train"] == "8000"
     assert groups["detector"]["detector.epochs"] == "3" and groups["detector"]["detector.fpn_channels"] == "64"
-    assert groups["rl"]["ddpg.batch_size"] == "256" and groups["rl"]["stage_loop.distractors.epochs"] == "10"
+    assert groups["rl"]["ddpg.batch_size"] == "256" and groups["rl"]["stage_loop.distractors.epochs"] == "20"
     assert groups["eval"]["eval.episodes"] == "100" and groups["eval"]["eval.score_threshold"] == "null"
 
 
