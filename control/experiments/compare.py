@@ -10,6 +10,10 @@ seed; two evaluations that do not hold the same scenes are refused (`PairingErro
 
 - `compare_eval_roots` / `paired_report`: every policy (run, seed) that the other folder evaluated and the base
   folder did too, per policy, per run and over all (and over Table 1's variants where there are others).
+- On the hidden-start scenes (`control.experiments.eye.HIDDEN_START_VISIBLE`) `paired_report` also says which of
+  the two finds the cube first, scene by scene (`first_detections`): the share of those scenes where the base's
+  first detection comes at an earlier step than the other's, and where it comes later. A median step of the
+  first detection moves in whole steps and ties easily; the paired share does not.
 - `compare_runs` / `runs_report`: two runs (e.g. one variant trained with two simulated detectors) with the same
   detector: per seed, the Welch interval over seeds (`control.experiments.claims.welch`) and, for the seeds both
   have, the episode-paired difference.
@@ -28,6 +32,7 @@ import numpy as np
 
 from control.experiments.claims import CLAIM_MARGIN, verdict, welch
 from control.experiments.evaluation import PAPER_TABLE1
+from control.experiments.eye import HIDDEN_START_VISIBLE, has_eye_record
 from control.experiments.stats import PairingError, episodes_by_scene, same_policies_test
 
 
@@ -62,6 +67,28 @@ def paired_outcomes(base: list[dict], other: list[dict], what: str = "the two ev
     return (np.array([a[s]["success"] for s in scenes], float), np.array([b[s]["success"] for s in scenes], float))
 
 
+def first_detections(base: list[dict], other: list[dict],
+                     what: str = "the two evaluations") -> tuple[np.ndarray, np.ndarray] | None:
+    """The step of the first detection (inf: never detected) in ``base`` and in ``other`` (episode records) of
+    each scene whose cube starts hidden in ``base`` (visible fraction below HIDDEN_START_VISIBLE), paired by
+    scene seed, in scene order; None where the records carry no eye record (evaluations before it was kept).
+    Raises PairingError where the two do not hold the same scenes."""
+    paired_outcomes(base, other, what)  # the same scenes, or refused
+    if not all(has_eye_record(e) for e in base + other):
+        return None
+    a, b = episodes_by_scene(base, what), episodes_by_scene(other, what)
+    scenes = sorted(s for s in a if a[s]["start_visible_fraction"] < HIDDEN_START_VISIBLE)
+
+    def step(e: dict) -> float:
+        return np.inf if e["first_detection_step"] is None else float(e["first_detection_step"])
+    return np.array([step(a[s]) for s in scenes]), np.array([step(b[s]) for s in scenes])
+
+
+def _median_step(first: np.ndarray) -> str:
+    m = float(np.median(first)) if len(first) else np.inf
+    return f"{m:g}" if np.isfinite(m) else "never"
+
+
 def _some(scenes: list[int], n: int = 5) -> str:
     if not scenes:
         return "none"
@@ -87,6 +114,8 @@ class PolicyPair(NamedTuple):
     """Success per scene, other folder (the same scenes, the same order)."""
     base_summary: dict
     other_summary: dict
+    first: tuple[np.ndarray, np.ndarray] | None = None
+    """`first_detections` of the pair: base's and other's first-detection step on the hidden-start scenes."""
 
 
 class PairedStudy(NamedTuple):
@@ -114,7 +143,9 @@ def compare_eval_roots(base_root: Path, other_root: Path) -> PairedStudy:
                 continue
             b, s = json.loads(base_file.read_text())["results"]["real"], record["results"]["real"]
             bs, ss = paired_outcomes(b["episodes"], s["episodes"], f"{run} seed {seed} of {base_root} and {other_root}")
-            pairs.append(PolicyPair(run, seed, bs, ss, b["summary"], s["summary"]))
+            what = f"{run} seed {seed} of {base_root} and {other_root}"
+            pairs.append(PolicyPair(run, seed, bs, ss, b["summary"], s["summary"],
+                                    first_detections(b["episodes"], s["episodes"], what)))
     if not pairs:
         raise PairingError(f"no policy is evaluated in both {base_root} and {other_root} (runs of the second: {runs})")
     return PairedStudy(base_root, other_root, pairs, unpaired)
@@ -136,6 +167,31 @@ def _policies_line(run: str, pairs: list[PolicyPair], base_label: str, other_lab
             f"[{lo:+.3f}, {hi:+.3f}] (95 % paired t over the policies, {t['df']} df, floored at the episodes' noise); "
             f"per policy {' '.join(f'{d:+.2f}' for d in t['per_policy'])}; '{base_label} beats {other_label}': "
             f"{verdict('greater', [-hi, -lo], CLAIM_MARGIN)} (the claims' rule, margin {CLAIM_MARGIN:.2f})")
+
+
+def _first_line(p: PolicyPair, base_label: str, other_label: str) -> str:
+    fb, fo = p.first
+    return (f"; hidden starts ({len(fb)}): median step of first detection {_median_step(fb)} vs {_median_step(fo)}, "
+            f"found first by the {base_label} on {(fb < fo).mean():.2f} of them, by the {other_label} on "
+            f"{(fo < fb).mean():.2f}" if len(fb) else "")
+
+
+def _sooner_line(run: str, pairs: list[PolicyPair], base_label: str, other_label: str) -> str:
+    """Over the policies of ``run``, on the hidden-start scenes: the share of scenes the base finds the cube on
+    first minus the share the other does (`same_policies_test` of the two indicators, each policy paired with
+    itself), with the claims' verdict on the base finding it sooner, and the pooled median steps."""
+    base_first = np.stack([(p.first[0] < p.first[1]).astype(float) for p in pairs])
+    other_first = np.stack([(p.first[1] < p.first[0]).astype(float) for p in pairs])
+    t = same_policies_test(base_first, other_first)
+    lo, hi = t["ci"]
+    fb, fo = np.concatenate([p.first[0] for p in pairs]), np.concatenate([p.first[1] for p in pairs])
+    return (f"{run}, hidden starts over its {len(pairs)} policies ({base_first.shape[1]} scenes each): median step "
+            f"of first detection {_median_step(fb)} vs {_median_step(fo)} pooled; scenes found first by the "
+            f"{base_label} {base_first.mean():.3f}, by the {other_label} {other_first.mean():.3f}, difference "
+            f"{t['diff']:+.3f} [{lo:+.3f}, {hi:+.3f}] (95 % paired t over the policies, {t['df']} df, floored at the "
+            f"episodes' noise); per policy {' '.join(f'{d:+.2f}' for d in t['per_policy'])}; '{base_label} finds "
+            f"the cube sooner than {other_label}': {verdict('greater', [lo, hi], CLAIM_MARGIN)} (the claims' rule, "
+            f"margin {CLAIM_MARGIN:.2f})")
 
 
 def paired_report(study: PairedStudy, base_label: str = "final", other_label: str = "snapshot") -> str:
@@ -162,12 +218,16 @@ def paired_report(study: PairedStudy, base_label: str = "final", other_label: st
                 f"{p.other.mean():.2f}; detection rate {b['detection_rate']:.3f} vs {s['detection_rate']:.3f}; "
                 f"estimate error {100 * b['estimate_error_m']:.2f} vs {100 * s['estimate_error_m']:.2f} cm; "
                 f"episodes won/lost by the {other_label} {int(((p.other == 1) & (p.base == 0)).sum())}/"
-                f"{int(((p.other == 0) & (p.base == 1)).sum())}")
+                f"{int(((p.other == 0) & (p.base == 1)).sum())}" + (_first_line(p, base_label, other_label)
+                                                                   if p.first is not None else ""))
             mine.append(p)
         if named and mine:
             lines.append(_paired_line(f"{run}, all", *_joined(mine), base_label, other_label))
         if len(mine) >= 2 and len({len(p.base) for p in mine}) == 1:
             lines.append(_policies_line(run, mine, base_label, other_label))
+            if all(p.first is not None for p in mine) and len({len(p.first[0]) for p in mine}) == 1 \
+                    and len(mine[0].first[0]) >= 2:
+                lines.append(_sooner_line(run, mine, base_label, other_label))
         table1 += mine if run in PAPER_TABLE1 else []
     if named and 0 < len(table1) < len(study.pairs):  # the Table-1 variants alone (not the extra runs such as from-scratch)
         lines.append(_paired_line("Table-1 variants, all", *_joined(table1), base_label, other_label))

@@ -8,7 +8,8 @@ import pytest
 
 from control.experiments.claims import welch
 from control.experiments.compare import (
-    PairingError, compare_eval_roots, compare_runs, paired_bootstrap, paired_outcomes, paired_report, runs_report,
+    PairingError, compare_eval_roots, compare_runs, first_detections, paired_bootstrap, paired_outcomes, paired_report,
+    runs_report,
 )
 
 
@@ -16,9 +17,17 @@ def _episodes(successes, first_scene=20_000):
     return [{"seed": first_scene + i, "success": bool(s), "camera_displacement_m": 0.05} for i, s in enumerate(successes)]
 
 
-def _write_eval(eval_root, run, seed, successes, first_scene=20_000, env_steps=1000, trained_with="paper"):
-    episodes = _episodes(successes, first_scene)
-    summary = {"episodes": len(episodes), "success_rate": float(np.mean(successes)), "detection_rate": 0.7,
+def _eye_episodes(first_steps, start_visible):
+    """Episodes with the eye's record: the first detection's step (None: never) and the start's visible fraction."""
+    return [{"seed": 20_000 + i, "success": step is not None, "camera_displacement_m": 0.05, "camera_travel_m": 0.2,
+             "first_detection_step": step, "start_visible_fraction": v}
+            for i, (step, v) in enumerate(zip(first_steps, start_visible))]
+
+
+def _write_eval(eval_root, run, seed, successes, first_scene=20_000, env_steps=1000, trained_with="paper",
+                episodes=None):
+    episodes = episodes if episodes is not None else _episodes(successes, first_scene)
+    summary = {"episodes": len(episodes), "success_rate": float(np.mean([e["success"] for e in episodes])), "detection_rate": 0.7,
                "estimate_error_m": 0.03}
     path = eval_root / run / f"seed{seed}" / "eval.json"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -82,6 +91,38 @@ def test_the_line_over_a_runs_policies_gives_the_claims_verdict_on_the_base_beat
         _write_eval(rand, "cam-active-abstr", seed, wins & (rng.random(40) < 0.6))
     assert "'own beats random': supported" in paired_report(compare_eval_roots(own, rand), "own", "random")
     assert "'own beats same': not supported" in paired_report(compare_eval_roots(own, same), "own", "same")
+
+
+def test_first_detections_pair_the_hidden_start_scenes_by_scene_and_count_never_as_later_than_any_step():
+    base = _eye_episodes([1, None, 4, 0], [0.1, 0.0, 0.15, 0.9])  # scene 20,003 starts visible: not a hidden start
+    other = list(reversed(_eye_episodes([3, 2, None, 5], [0.1, 0.0, 0.15, 0.9])))
+    fb, fo = first_detections(base, other)
+    assert fb.tolist() == [1, np.inf, 4] and fo.tolist() == [3, 2, np.inf]
+    assert first_detections(_episodes([1, 0]), _episodes([1, 1])) is None  # no eye record: nothing to say
+    with pytest.raises(PairingError, match="not of the same scenes"):
+        first_detections(base, other[:2])
+
+
+def test_the_eye_that_finds_hidden_cubes_first_on_most_scenes_is_judged_sooner_and_one_against_itself_is_not(tmp_path):
+    """Five policies on 40 hidden starts: with its own eye each finds the cube at step 1 on 3 scenes in 4 and at
+    step 3 otherwise, the random eye at step 2, or never on 1 scene in 4. Own-first minus random-first is about
+    +0.75 - 0.25 = +0.5: supported; the same evaluations against themselves tie on every scene: not supported. The
+    per-policy lines give the median steps and the shares."""
+    rng = np.random.default_rng(0)
+    own, rand = tmp_path / "own", tmp_path / "random"
+    hidden = [0.05] * 40
+    for seed in range(5):
+        mine = [1 if rng.random() < 0.75 else 3 for _ in range(40)]
+        theirs = [None if rng.random() < 0.25 else 2 for _ in range(40)]
+        _write_eval(own, "cam-active-abstr", seed, None, episodes=_eye_episodes(mine, hidden))
+        _write_eval(rand, "cam-active-abstr", seed, None, episodes=_eye_episodes(theirs, hidden))
+    text = paired_report(compare_eval_roots(own, rand), "own", "random")
+    assert "'own finds the cube sooner than random': supported" in text
+    assert "hidden starts over its 5 policies (40 scenes each): median step of first detection 1 vs 2 pooled" in text
+    assert "seed 0: " in text and "hidden starts (40): median step of first detection 1 vs 2, found first by the own on 0." in text
+    same = paired_report(compare_eval_roots(own, own), "own", "same")
+    assert "scenes found first by the own 0.000, by the same 0.000" in same
+    assert "'own finds the cube sooner than same': not supported" in same
 
 
 def test_evaluation_folders_pair_every_policy_of_the_other_and_name_those_the_base_lacks(tmp_path):
