@@ -90,10 +90,12 @@ def repo_relative(path: str | Path) -> str:
 
 
 def git_sha() -> str:
+    """HEAD's commit, ``-dirty`` when a tracked file outside ``results/`` differs from it (a grid exporting into
+    ``results/`` of its own checkout, `make paper --export`, changes no code), ``unknown`` outside a git checkout."""
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO, capture_output=True,
-                               text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results"],
+                               cwd=REPO, capture_output=True, text=True).stdout.strip()
         return out + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -110,6 +112,6 @@ def versions() -> dict:
 
 
 def run_info(**extra) -> dict:
-    """Self-description stored with every artifact: git sha (``-dirty`` when tracked files differ) and the
+    """Self-description stored with every artifact: git sha (`git_sha`: ``-dirty`` when tracked code differs) and the
     versions of the packages the numbers depend on."""
     return {"git_sha": git_sha(), "versions": versions(), **extra}

@@ -207,6 +207,14 @@ def use_compile_cache(root: Path) -> Path:
     return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
 
 
+def _stage_record(run_dir: Path) -> dict | None:
+    """The stage's config.json, or None where it has none (or an unreadable one, which training rewrites)."""
+    try:
+        return json.loads((Path(run_dir) / "config.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overrides: dict | None = None,
                      settings: Sequence[str] = (), tag: str = "", resume: Path | None = None,
                      stage: str | None = None, init: Path | None = None,
@@ -228,7 +236,8 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
     `sim_detector_params`); a stage resumes only with the one it started with.
     ``on_stage``: called with each stage's summary as soon as that stage has trained
     (`control.experiments.paper` exports it then). Returns one summary per stage trained (stage, epochs,
-    env_steps, wall_s, dir), which it also logs.
+    env_steps, wall_s, dir; ``finished_before`` where the stage had finished before this call and trained
+    nothing, its config.json left as that run wrote it), which it also logs.
     Raises ExperimentError (unknown variant or stage), AgentConfigError (a bad setting or checkpoint),
     FileNotFoundError, NonFiniteLossError."""
     from data.io import repo_relative, run_info, write_json
@@ -280,19 +289,27 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         trainer, record = build_stage(variant, st, preset_cfg, seed, run_dir, dict(overrides or {}), run_info(),
                                       device=device, detector=det_params)
         record["settings"], record["tag"], record["sim_detector"] = list(settings), tag, det_record
-        write_json(run_dir / "config.json", record, default=str)
         log(f"== {variant} / {st.name} (seed {seed}, simulated detector: {det_record['choice']}"
             f"{', as the run began' if own is not None else ''}) -> {run_dir}")
         log(trainer.replay.describe())
+        earlier = _stage_record(run_dir)
         resumed = trainer.resume()
-        if trainer.epoch >= trainer.loop.epochs:
+        finished_before = trainer.epoch >= trainer.loop.epochs and earlier is not None
+        if finished_before:
+            # its config.json says which commit, machine and settings trained it: a rerun that trains nothing
+            # leaves that record as it is
             log(f"stage {st.name} already finished ({trainer.epoch} epochs); skipping")
         else:
+            if resumed and earlier is not None:  # the epochs before this one were trained by the earlier record's run
+                record["trained_before"] = earlier.get("trained_before", []) + [
+                    {"upto_epoch": trainer.epoch, **{k: earlier.get(k) for k in ("git_sha", "settings")}}]
+            write_json(run_dir / "config.json", record, default=str)
             if not resumed and previous is not None:
                 trainer.init_from(previous)
             trainer.train(progress=progress() if progress else None)
         summary.append({"stage": st.name, "epochs": trainer.epoch, "env_steps": trainer.env_steps,
-                        "wall_s": round(trainer.wall_s, 1), "dir": repo_relative(run_dir)})
+                        "wall_s": round(trainer.wall_s, 1), "dir": repo_relative(run_dir),
+                        **({"finished_before": True} if finished_before else {})})
         if on_stage is not None:
             on_stage(summary[-1])
         previous = run_dir / "checkpoint.pt"

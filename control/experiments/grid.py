@@ -218,11 +218,11 @@ def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_
     grid resumed in another run keeps the cells of the earlier ones. ``wall_s``: this run's time on the cell
     (near 0 where its stages had finished before); ``stages_wall_s``: its stages' own clocks, which carry
     over resumes, i.e. what the cell cost in all (less the stages it took from another variant). A cell whose
-    stages were all put back from an export (none trained here) keeps the entry the record has, with the time
-    and date of the run that trained it; it is added only where the record lacks it."""
+    stages were all put back from an export or had finished before this run (none trained here) keeps the entry
+    the record has, with the time and date of the run that trained it; it is added only where the record lacks it."""
     # train_cell's stage summaries; a stage another variant trained (export.borrow_stages) is that variant's time
     stages_wall = round(sum(st["wall_s"] for st in entry["result"] if "trained_by" not in st), 1)
-    put_back = bool(entry["result"]) and all(st.get("restored") for st in entry["result"])
+    put_back = bool(entry["result"]) and all(st.get("restored") or st.get("finished_before") for st in entry["result"])
     merge_cells(Path(grid_json), replace=not put_back, new=[{
         "variant": cell.variant, "seed": cell.seed, "wall_s": entry["wall_s"], "stages_wall_s": stages_wall,
         "engine": engine, "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),

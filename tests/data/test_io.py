@@ -100,3 +100,28 @@ def test_keep_previous_holds_the_replaced_file_and_a_failed_write_touches_neithe
         replace_atomically(target, broken, keep_previous=prev)
     assert (target.read_text(), prev.read_text()) == ("two", "one")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["last.prev.txt", "last.txt"]
+
+
+def test_the_commit_is_dirty_when_code_differs_and_not_when_only_results_do(tmp_path, monkeypatch):
+    """A grid exporting into results/ of its own checkout still names the clean commit that trains it."""
+    import subprocess
+
+    from data import io
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                       capture_output=True)
+
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "table1.md").write_text("a\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-qm", "first")
+    monkeypatch.setattr(io, "REPO", tmp_path)
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    assert io.git_sha() == head
+    (tmp_path / "results" / "table1.md").write_text("b\n")
+    assert io.git_sha() == head
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert io.git_sha() == head + "-dirty"

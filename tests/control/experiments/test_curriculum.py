@@ -175,3 +175,31 @@ def test_a_stage_where_nothing_reads_the_image_renders_none_and_trains_the_same(
         assert torch.equal(v, other.agent.actor.state_dict()[k]), k
     n = trainer.replay.n_episodes
     assert n == other.replay.n_episodes and np.array_equal(trainer.replay.obs[:n], other.replay.obs[:n])
+
+
+def test_a_rerun_keeps_a_finished_stages_record_and_a_continued_stage_names_what_trained_its_first_epochs(tmp_path):
+    """config.json says which commit and settings trained a stage: `make paper` over a finished stage leaves it as
+    it is, and a stage trained further keeps the earlier run's commit beside its own, with the epoch it took over at."""
+    import csv
+    import json
+
+    from control.experiments.runs import stage_dir
+    from data.io import git_sha
+
+    quiet = dict(stage="static-nodistr", progress=None, log=lambda s: None)
+    train_curriculum("cam-static", "smoke", 0, tmp_path, **quiet)
+    d = stage_dir(tmp_path, "cam-static", 0, "static-nodistr")
+    record = json.loads((d / "config.json").read_text())
+    record["git_sha"] = "0" * 40  # as if an earlier commit had trained it
+    (d / "config.json").write_text(json.dumps(record))
+    again = train_curriculum("cam-static", "smoke", 0, tmp_path, **quiet)
+    assert json.loads((d / "config.json").read_text()) == record
+    assert [st.get("finished_before") for st in again] == [True]  # so grid.json keeps the training run's entry
+    epochs = len(list(csv.DictReader((d / "progress.csv").open())))
+    more = [f"stage_epochs.static-nodistr={epochs + 1}"]
+    further = train_curriculum("cam-static", "smoke", 0, tmp_path, settings=more, **quiet)
+    assert "finished_before" not in further[0]
+    now = json.loads((d / "config.json").read_text())
+    assert len(list(csv.DictReader((d / "progress.csv").open()))) == epochs + 1
+    assert now["git_sha"] == git_sha() and now["settings"] == more
+    assert now["trained_before"] == [{"upto_epoch": epochs, "git_sha": "0" * 40, "settings": []}]

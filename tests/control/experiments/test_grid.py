@@ -105,6 +105,17 @@ def test_a_cell_put_back_from_an_export_keeps_the_time_and_date_of_the_run_that_
     assert json.loads(grid.read_text())["cells"][0]["wall_s"] == 600.0
 
 
+def test_a_cell_named_again_after_it_finished_in_this_checkout_keeps_the_entry_of_the_run_that_trained_it(tmp_path):
+    """`make paper --seeds 2 3` after seed 2 trained: seed 2's stages had finished (train_curriculum marks them
+    finished_before) and its entry stays the training run's, not the rerun's seconds and date."""
+    grid, cell = tmp_path / "grid.json", Cell("cam-active-abstr", 2)
+    trained = [{"stage": "static-nodistr", "epochs": 12, "env_steps": 4000, "wall_s": 600.0, "dir": "x"}]
+    record_cell(grid, cell, {"wall_s": 610.0, "result": trained}, "local", 2)
+    first = json.loads(grid.read_text())["cells"][0]
+    record_cell(grid, cell, {"wall_s": 8.7, "result": [{**trained[0], "finished_before": True}]}, "local", 2)
+    assert json.loads(grid.read_text())["cells"] == [first]
+
+
 def test_grid_time_sums_each_machine_and_sizes_the_grid_for_n_cores_from_the_measured_cells():
     fast = {"cpu": "Xeon", "cache": "480 MB", "cpus": 2, "gpu": None}
     st = lambda name, s, **kw: {"stage": name, "wall_s": s, **kw}  # noqa: E731
