@@ -245,8 +245,9 @@ def eye_swap_figure(study, labels: tuple[str, str], out: Path, mode: str = "real
     """The same policies with two eyes (`control.experiments.compare.PairedStudy`: the policies' own evaluation
     and one with the camera replaced, or any two evaluations of them), side by side: each policy's success with the
     one and the other (a line joins a policy's two), then per run and eye, the seeds pooled, the eye's metrics
-    (`control.experiments.eye`) on all scenes and on the hidden-start scenes. PNG at ``out``. Returns what it
-    drew: {"policies": [(run, seed, base success, other success)], "eyes": {label: eye_rows}}."""
+    (`control.experiments.eye`) on all scenes and on the hidden-start scenes, and which eye detects a hidden cube
+    first (`_first_shares`). PNG at ``out``. Returns what it drew: {"policies": [(run, seed, base success, other
+    success)], "eyes": {label: eye_rows}, "first": {run: (base first, other first, same step)}}."""
     import json
 
     import matplotlib
@@ -284,11 +285,37 @@ def eye_swap_figure(study, labels: tuple[str, str], out: Path, mode: str = "real
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3, axis="y")
     bars[0].legend(fontsize=7)
-    for ax in [a for row in grid for a in row][1 + len(SWAP_PANELS):]:
+    first = _first_shares(study, runs)
+    rest = [a for row in grid for a in row][1 + len(SWAP_PANELS):]
+    if first and rest:
+        ax = rest.pop(0)
+        for j, (what, title) in enumerate(((0, f"{labels[0]} first"), (1, f"{labels[1]} first"), (2, "same step"))):
+            ax.bar(x + (j - 1) * 0.27, [first[r][what] if r in first else 0.0 for r in runs], 0.27,
+                   color=("C0", "C1", "0.7")[j], label=title)
+        ax.set_xticks(x, runs, rotation=20, ha="right", fontsize=7)
+        ax.set_title("hidden starts: which eye detects the cube first (share of scenes)", fontsize=9)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3, axis="y")
+    for ax in rest:
         ax.axis("off")
     episodes = len(study.pairs[0].base)
     fig.suptitle(f"The same policies with two eyes: {labels[0]} and {labels[1]}, {mode} detector, {episodes} "
                  f"distractor scenes per policy (hatched: hidden-start scenes, v < {HIDDEN_START_VISIBLE})")
     fig.tight_layout()
     _write_png(fig, Path(out), dpi=100)
-    return {"policies": policies, "eyes": eyes}
+    return {"policies": policies, "eyes": eyes, "first": first}
+
+
+def _first_shares(study, runs: list[str]) -> dict[str, tuple[float, float, float]]:
+    """Per run whose every policy has `control.experiments.compare.first_detections`, its hidden-start scenes
+    pooled over the policies: the shares where the base detects the cube at an earlier step, where the other
+    does, and where both first detect it at the same step (or neither ever does)."""
+    shares = {}
+    for run in runs:
+        pairs = [p for p in study.pairs if p.run == run]
+        if not all(p.first is not None for p in pairs):
+            continue
+        fb, fo = (np.concatenate([p.first[k] for p in pairs]) for k in (0, 1))
+        if len(fb):
+            shares[run] = (float((fb < fo).mean()), float((fo < fb).mean()), float((fb == fo).mean()))
+    return shares

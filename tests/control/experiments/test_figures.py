@@ -60,17 +60,18 @@ def test_the_eye_swap_figure_draws_each_policys_two_eyes_and_the_eyes_metrics_po
     from control.experiments.compare import compare_eval_roots
     from control.experiments.figures import eye_swap_figure
 
-    def episode(scene, v0, success, detected, travel):
+    def episode(scene, v0, success, detected, travel, first=0):
         return {"seed": 20_000 + scene, "start_visible_fraction": v0, "success": success, "length": 10,
                 "detection_rate": detected, "visible_fraction": v0, "estimate_error_m": 0.02,
-                "first_detection_step": 0 if detected else None, "camera_travel_m": travel,
-                "camera_displacement_m": travel / 2}
+                "first_detection_step": first, "camera_travel_m": travel, "camera_displacement_m": travel / 2}
 
-    for root, succ, det, travel in (("own", (True, True), 0.5, 0.1), ("random", (False, True), 0.2, 0.4)):
+    # the hidden start (scene 0): the learned eye detects the cube at step 0; the random one never (seed 0), at step 0 (seed 1)
+    for root, succ, det, travel, first in (("own", (True, True), 0.5, 0.1, (0, 0)),
+                                           ("random", (False, True), 0.2, 0.4, (None, 0))):
         for seed in (0, 1):
             path = tmp_path / root / "cam-active-abstr" / f"seed{seed}" / "eval.json"
             path.parent.mkdir(parents=True)
-            eps = [episode(0, 0.1, succ[0], det, travel), episode(1, 0.9, succ[1], det, travel)]
+            eps = [episode(0, 0.1, succ[0], det, travel, first[seed]), episode(1, 0.9, succ[1], det, travel)]
             summary = {"success_rate": sum(e["success"] for e in eps) / 2, "detection_rate": det, "estimate_error_m": 0.02}
             path.write_text(json.dumps({"results": {"real": {"summary": summary, "episodes": eps}}}))
     drawn = eye_swap_figure(compare_eval_roots(tmp_path / "own", tmp_path / "random"), ("learned", "random"),
@@ -81,4 +82,5 @@ def test_the_eye_swap_figure_draws_each_policys_two_eyes_and_the_eyes_metrics_po
     assert (learned["hidden start"]["success"], rand["hidden start"]["success"]) == (1.0, 0.0)
     assert (learned["all"]["detected_steps"], rand["all"]["detected_steps"]) == (0.5, 0.2)
     assert rand["all"]["camera_travel_cm_per_step"] == 4.0
+    assert drawn["first"] == {"cam-active-abstr": (0.5, 0.0, 0.5)}  # learned first on seed 0's, the same step on seed 1's
     assert (tmp_path / "swap.png").read_bytes()[:4] == b"\x89PNG"
