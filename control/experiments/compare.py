@@ -56,6 +56,13 @@ def paired_bootstrap(diffs, resamples: int = 10_000, level: float = 0.95, seed: 
 def paired_outcomes(base: list[dict], other: list[dict], what: str = "the two evaluations") -> tuple[np.ndarray, np.ndarray]:
     """The success (0 / 1) of each scene in ``base`` and in ``other`` (episode records), paired by scene seed,
     in scene order. Raises PairingError where the two do not hold the same scenes."""
+    a, b, scenes = _paired_scenes(base, other, what)
+    return (np.array([a[s]["success"] for s in scenes], float), np.array([b[s]["success"] for s in scenes], float))
+
+
+def _paired_scenes(base: list[dict], other: list[dict], what: str) -> tuple[dict, dict, list[int]]:
+    """Scene seed -> episode of ``base`` and of ``other``, and their scenes in order; PairingError where the two
+    do not hold the same scenes."""
     a, b = episodes_by_scene(base, what), episodes_by_scene(other, what)
     if set(a) != set(b):
         only_a, only_b = sorted(set(a) - set(b)), sorted(set(b) - set(a))
@@ -63,8 +70,7 @@ def paired_outcomes(base: list[dict], other: list[dict], what: str = "the two ev
             f"{what} are not of the same scenes ({len(a)} and {len(b)} episodes; scenes only in the first: "
             f"{_some(only_a)}, only in the second: {_some(only_b)}): compare evaluations made with the same "
             f"episodes and eval_seed")
-    scenes = sorted(a)
-    return (np.array([a[s]["success"] for s in scenes], float), np.array([b[s]["success"] for s in scenes], float))
+    return a, b, sorted(a)
 
 
 def first_detections(base: list[dict], other: list[dict],
@@ -73,11 +79,10 @@ def first_detections(base: list[dict], other: list[dict],
     each scene whose cube starts hidden in ``base`` (visible fraction below HIDDEN_START_VISIBLE), paired by
     scene seed, in scene order; None where the records carry no eye record (evaluations before it was kept).
     Raises PairingError where the two do not hold the same scenes."""
-    paired_outcomes(base, other, what)  # the same scenes, or refused
+    a, b, scenes = _paired_scenes(base, other, what)
     if not all(has_eye_record(e) for e in base + other):
         return None
-    a, b = episodes_by_scene(base, what), episodes_by_scene(other, what)
-    scenes = sorted(s for s in a if a[s]["start_visible_fraction"] < HIDDEN_START_VISIBLE)
+    scenes = [s for s in scenes if a[s]["start_visible_fraction"] < HIDDEN_START_VISIBLE]
 
     def step(e: dict) -> float:
         return np.inf if e["first_detection_step"] is None else float(e["first_detection_step"])
@@ -176,6 +181,11 @@ def _first_line(p: PolicyPair, base_label: str, other_label: str) -> str:
             f"{(fo < fb).mean():.2f}" if len(fb) else "")
 
 
+def pooled_first_detections(pairs: list[PolicyPair]) -> tuple[np.ndarray, np.ndarray]:
+    """The ``first`` steps (base, other) of ``pairs``, each policy's hidden-start scenes one after another."""
+    return tuple(np.concatenate([p.first[k] for p in pairs]) for k in (0, 1))
+
+
 def _sooner_line(run: str, pairs: list[PolicyPair], base_label: str, other_label: str) -> str:
     """Over the policies of ``run``, on the hidden-start scenes: the share of scenes the base finds the cube on
     first minus the share the other does (`same_policies_test` of the two indicators, each policy paired with
@@ -184,7 +194,7 @@ def _sooner_line(run: str, pairs: list[PolicyPair], base_label: str, other_label
     other_first = np.stack([(p.first[1] < p.first[0]).astype(float) for p in pairs])
     t = same_policies_test(base_first, other_first)
     lo, hi = t["ci"]
-    fb, fo = np.concatenate([p.first[0] for p in pairs]), np.concatenate([p.first[1] for p in pairs])
+    fb, fo = pooled_first_detections(pairs)
     return (f"{run}, hidden starts over its {len(pairs)} policies ({base_first.shape[1]} scenes each): median step "
             f"of first detection {_median_step(fb)} vs {_median_step(fo)} pooled; scenes found first by the "
             f"{base_label} {base_first.mean():.3f}, by the {other_label} {other_first.mean():.3f}, difference "

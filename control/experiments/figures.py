@@ -310,12 +310,14 @@ def _first_shares(study, runs: list[str]) -> dict[str, tuple[float, float, float
     """Per run whose every policy has `control.experiments.compare.first_detections`, its hidden-start scenes
     pooled over the policies: the shares where the base detects the cube at an earlier step, where the other
     does, and where both first detect it at the same step (or neither ever does)."""
+    from control.experiments.compare import pooled_first_detections
+
     shares = {}
     for run in runs:
         pairs = [p for p in study.pairs if p.run == run]
         if not all(p.first is not None for p in pairs):
             continue
-        fb, fo = (np.concatenate([p.first[k] for p in pairs]) for k in (0, 1))
+        fb, fo = pooled_first_detections(pairs)
         if len(fb):
             shares[run] = (float((fb < fo).mean()), float((fo < fb).mean()), float((fb == fo).mean()))
     return shares
