@@ -284,7 +284,9 @@ def eye_swap_figure(study, labels: tuple[str, str], out: Path, mode: str = "real
         ax.set_xticks(x, runs, rotation=20, ha="right", fontsize=7)
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3, axis="y")
-    bars[0].legend(fontsize=7)
+    # one legend for every bar panel, below them all: inside a panel it hid that panel's bars
+    handles, names = bars[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=len(names), fontsize=8, frameon=False)
     first = _first_shares(study, runs)
     rest = [a for row in grid for a in row][1 + len(SWAP_PANELS):]
     if first and rest:
@@ -301,7 +303,7 @@ def eye_swap_figure(study, labels: tuple[str, str], out: Path, mode: str = "real
     episodes = len(study.pairs[0].base)
     fig.suptitle(f"The same policies with two eyes: {labels[0]} and {labels[1]}, {mode} detector, {episodes} "
                  f"distractor scenes per policy (hatched: hidden-start scenes, v < {HIDDEN_START_VISIBLE})")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     _write_png(fig, Path(out), dpi=100)
     return {"policies": policies, "eyes": eyes, "first": first}
 
