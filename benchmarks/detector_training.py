@@ -5,9 +5,10 @@ side by side in one process, alternating rounds, with the ratios between them:
 - FPN 64, torchvision's ROI pooler, NCHW: the cpu preset from d20553d until `perception.roi_align` (312a896);
 - FPN 64 as `build_model` makes it now: `perception.roi_align`'s pooler (the same values, its CPU gradient
   a few matrix products instead of torchvision's one-threaded loop) and channels-last convolutions;
-- and each extra width of `--widths` as `build_model` makes it.
+- and each extra FPN width of `--widths`, and each ResNet width of `--backbone-widths` (`backbone_width`: the
+  stem's and first stage's channels, 64 in torchvision's ResNets), as `build_model` makes them.
 
-    python benchmarks/detector_training.py [--widths 128] [--steps 3] [--rounds 3] [--threads 2]
+    python benchmarks/detector_training.py [--widths 128] [--backbone-widths 32] [--steps 3] [--rounds 3] [--threads 2]
 
 The models are randomly initialised (the weights do not change the time); the inputs are random 64x64 images
 with one box each, as in `benchmarks/devices.py`, which times the same step on CPU and CUDA.
@@ -79,6 +80,8 @@ def main() -> None:
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--widths", type=int, nargs="*", default=[], help="more FPN widths, built as now")
+    p.add_argument("--backbone-widths", type=int, nargs="*", default=[],
+                   help="ResNet widths (stem and first stage; torchvision's: 64) at the preset's FPN width")
     p.add_argument("--steps", type=int, default=3, help="timed steps per model and round")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
@@ -94,8 +97,10 @@ def main() -> None:
                 f"FPN {width}, torchvision pooler, NCHW": (width, True),
                 f"FPN {width}, now": (width, False)}
     variants |= {f"FPN {w}, now": (w, False) for w in args.widths}
-    steps = {name: step_fn(replace(preset.model, fpn_channels=w), preset.train, cpu, legacy=legacy)
-             for name, (w, legacy) in variants.items()}
+    models = {name: (replace(preset.model, fpn_channels=w), legacy) for name, (w, legacy) in variants.items()}
+    models |= {f"FPN {width}, ResNet width {b}": (replace(preset.model, backbone_width=b), False)
+               for b in args.backbone_widths}
+    steps = {name: step_fn(model, preset.train, cpu, legacy=legacy) for name, (model, legacy) in models.items()}
     times: dict[str, list[float]] = {name: [] for name in steps}
     for _ in range(args.rounds):
         for name, step in steps.items():

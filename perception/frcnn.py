@@ -18,9 +18,10 @@ import torch
 from torch import nn
 from torchvision.models.detection import FasterRCNN
 from torchvision.models.detection.anchor_utils import AnchorGenerator
-from torchvision.models.detection.backbone_utils import mobilenet_backbone, resnet_fpn_backbone
+from torchvision.models.detection.backbone_utils import _resnet_fpn_extractor, mobilenet_backbone, resnet_fpn_backbone
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
 from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork
+from torchvision.models.resnet import BasicBlock, Bottleneck, ResNet
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from perception.detector import Detection, Frame
@@ -31,6 +32,10 @@ DETECTRON2_PIXEL_MEAN_RGB = (123.675 / 255, 116.28 / 255, 103.53 / 255)
 DETECTRON2_PIXEL_STD_RGB = (1 / 255, 1 / 255, 1 / 255)
 
 BACKBONES = ("resnet101", "resnet50", "resnet34", "resnet18", "mobilenet_v3_large")
+#: torchvision's ResNets: block and blocks per stage
+RESNET_STAGES = {"resnet18": (BasicBlock, (2, 2, 2, 2)), "resnet34": (BasicBlock, (3, 4, 6, 3)),
+                 "resnet50": (Bottleneck, (3, 4, 6, 3)), "resnet101": (Bottleneck, (3, 4, 23, 3))}
+TORCHVISION_RESNET_WIDTH = 64
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -76,6 +81,9 @@ class DetectorModelConfig:
     """Channels of every FPN map, and so of the RPN head's conv and the ROI features the box head reads.
     256 is torchvision's (needed to reuse pretrained FPN, RPN and box heads). At 128 px the FPN and RPN
     convs at 256 channels cost more than the ResNet-18 under them (docs/experiments.md, "Detector, cpu preset")."""
+    backbone_width: int = TORCHVISION_RESNET_WIDTH
+    """Channels of the ResNet's stem and first stage; every later stage doubles them, as in torchvision's ResNets
+    (64, which pretrained weights need). Half of it is about a quarter of the backbone's multiply-adds."""
 
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONES:
@@ -87,6 +95,16 @@ class DetectorModelConfig:
             raise ValueError("num_classes counts the background: need >= 2")
         if not isinstance(self.fpn_channels, int) or self.fpn_channels < 1:
             raise ValueError(f"fpn_channels must be an integer >= 1, got {self.fpn_channels!r}")
+        if not isinstance(self.backbone_width, int) or self.backbone_width < 1:
+            raise ValueError(f"backbone_width must be an integer >= 1, got {self.backbone_width!r}")
+        if self.backbone_width != TORCHVISION_RESNET_WIDTH:
+            if self.backbone not in RESNET_STAGES:
+                raise ValueError(f"backbone_width scales a ResNet; {self.backbone} has its own widths: leave "
+                                 f"backbone_width at {TORCHVISION_RESNET_WIDTH}")
+            if self.pretrained:
+                raise ValueError(f"pretrained weights are torchvision's {self.backbone} at width "
+                                 f"{TORCHVISION_RESNET_WIDTH}: set backbone_width={TORCHVISION_RESNET_WIDTH} with "
+                                 f"--weights, or train from scratch")
 
     @property
     def internal_size_px(self) -> int:
@@ -114,8 +132,11 @@ def build_model(cfg: DetectorModelConfig) -> FasterRCNN:
     norm = FrozenBatchNorm2d if cfg.pretrained else nn.BatchNorm2d
     trainable = cfg.trainable_backbone_layers
     if cfg.backbone.startswith("resnet"):
-        backbone = resnet_fpn_backbone(backbone_name=cfg.backbone, weights=None, norm_layer=norm,
-                                       trainable_layers=trainable)
+        if cfg.backbone_width == TORCHVISION_RESNET_WIDTH:
+            backbone = resnet_fpn_backbone(backbone_name=cfg.backbone, weights=None, norm_layer=norm,
+                                           trainable_layers=trainable)
+        else:
+            backbone = _resnet_fpn_extractor(_resnet_of_width(cfg.backbone, cfg.backbone_width, norm), trainable)
         n_levels = 5
         if cfg.stride_in_1x1:
             _move_stride_to_1x1(backbone.body)
@@ -153,6 +174,26 @@ def build_model(cfg: DetectorModelConfig) -> FasterRCNN:
     # channels-last convolutions: a training step x1.05-1.06 and batch-32 inference ~x1.1 faster on CPU (docs/experiments.md,
     # "Detector, cpu preset"); loading a state dict keeps the layout, and the weights are the same numbers
     return model.to(memory_format=torch.channels_last)
+
+
+def _resnet_of_width(name: str, width: int, norm: type[nn.Module]) -> ResNet:
+    """torchvision's ResNet ``name`` with ``width`` channels in its stem and first stage instead of 64, each later
+    stage doubling them as there, initialised as torchvision initialises its ResNets."""
+    block, blocks = RESNET_STAGES[name]
+    net = ResNet(block, list(blocks), norm_layer=norm)
+    net.inplanes = width
+    net.conv1 = nn.Conv2d(3, width, kernel_size=7, stride=2, padding=3, bias=False)
+    net.bn1 = norm(width)
+    for i, n in enumerate(blocks):
+        setattr(net, f"layer{i + 1}", net._make_layer(block, width * 2 ** i, n, stride=1 if i == 0 else 2))
+    net.fc = nn.Linear(net.inplanes, 1000)
+    for m in net.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+        elif isinstance(m, nn.BatchNorm2d):
+            nn.init.constant_(m.weight, 1)
+            nn.init.constant_(m.bias, 0)
+    return net
 
 
 def _move_stride_to_1x1(body: nn.Module) -> None:

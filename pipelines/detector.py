@@ -13,8 +13,8 @@ one; a damaged last.pt is reported in one line and the run resumes from last.pre
 perception.detector_stage.train_and_calibrate (its loop perception.detector_train.fit).
 
 Every number of the model and its training is ``--set detector.FIELD=VALUE`` (`make show-preset` lists them);
---seed, --backbone, --input-scale, --fpn-channels, --epochs, --checkpoint-every-s, --snapshot-every and
---score-threshold are short for detector.seed, .backbone, .input_scale, .fpn_channels, .epochs,
+--seed, --backbone, --backbone-width, --input-scale, --fpn-channels, --epochs, --checkpoint-every-s, --snapshot-every
+and --score-threshold are short for detector.seed, .backbone, .backbone_width, .input_scale, .fpn_channels, .epochs,
 .checkpoint_every_s, .snapshot_every_iters and .score_threshold (the --set ones apply after them).
 """
 
@@ -29,8 +29,8 @@ from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, add_settings_argument, detector_stage
 
 #: flag -> the detector field it is short for (--set detector.FIELD=VALUE)
-FLAGS = {"--seed": "seed", "--backbone": "backbone", "--input-scale": "input_scale", "--fpn-channels": "fpn_channels",
-         "--epochs": "epochs", "--checkpoint-every-s": "checkpoint_every_s", "--snapshot-every": "snapshot_every_iters",
+FLAGS = {"--seed": "seed", "--backbone": "backbone", "--backbone-width": "backbone_width", "--input-scale": "input_scale",
+         "--fpn-channels": "fpn_channels", "--epochs": "epochs", "--checkpoint-every-s": "checkpoint_every_s", "--snapshot-every": "snapshot_every_iters",
          "--score-threshold": "score_threshold"}
 
 
@@ -41,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dataset", type=Path, default=None, help="dataset folder (default artifacts/<preset>/dataset)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default artifacts/<preset>/detector)")
     p.add_argument("--backbone", default=None, help="override the preset's backbone")
+    p.add_argument("--backbone-width", type=int, default=None,
+                   help="override the ResNet's width: channels of its stem and first stage (torchvision's: 64)")
     p.add_argument("--input-scale", type=int, default=None,
                    help="override the preset's internal image scale: 64 px x N inside the network (cpu preset: 2)")
     p.add_argument("--fpn-channels", type=int, default=None,

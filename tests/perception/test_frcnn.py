@@ -70,6 +70,36 @@ def test_fpn_channels_set_the_width_of_every_pyramid_map_the_rpn_and_the_roi_fea
         DetectorModelConfig(fpn_channels=0)
 
 
+def test_backbone_width_scales_the_resnets_stem_and_every_stage_and_the_fpn_reads_the_narrower_maps():
+    narrow = DetectorModelConfig(box_head_dim=64, fpn_channels=32, backbone_width=16)
+    model = _one_step(narrow)
+    body = model.backbone.body
+    assert body.conv1.out_channels == 16 and body.bn1.num_features == 16
+    assert [getattr(body, f"layer{i}")[-1].conv2.out_channels for i in (1, 2, 3, 4)] == [16, 32, 64, 128]
+    assert [b[0].in_channels for b in model.backbone.fpn.inner_blocks] == [16, 32, 64, 128]
+    model.eval()
+    with torch.no_grad():
+        maps = model.backbone(torch.rand(1, 3, 128, 128))
+    assert [m.shape[-1] for m in maps.values()] == [32, 16, 8, 4, 2]  # the same pyramid as at width 64
+    # torchvision's initialisation: conv weights with the fan-out kaiming spread, batch norm at 1 / 0
+    std = body.layer3[0].conv1.weight.std().item()
+    assert std == pytest.approx((2 / (64 * 9)) ** 0.5, rel=0.1)
+    assert torch.all(body.layer3[0].bn1.weight == 1)
+    # width 64 is torchvision's ResNet itself: the same tensors, names and shapes
+    wide = build_model(DetectorModelConfig(box_head_dim=64, fpn_channels=32)).backbone.body
+    reference = torchvision.models.resnet18()
+    assert {k: v.shape for k, v in wide.state_dict().items()} == {
+        k: v.shape for k, v in reference.state_dict().items() if not k.startswith("fc.")}
+    n_narrow = sum(p.numel() for p in body.parameters())
+    assert n_narrow < sum(p.numel() for p in wide.parameters()) / 10  # a quarter of the channels squared: /16
+    with pytest.raises(ValueError, match="backbone_width"):
+        DetectorModelConfig(backbone_width=0)
+    with pytest.raises(ValueError, match="own widths"):
+        DetectorModelConfig(backbone="mobilenet_v3_large", backbone_width=32)
+    with pytest.raises(ValueError, match="backbone_width=64 with --weights"):
+        DetectorModelConfig(pretrained=True, backbone_width=32)
+
+
 def test_a_checkpoint_config_saved_before_a_field_existed_is_the_same_model():
     """A model_config saved before fpn_channels existed builds the 256-wide FPN it was trained with: a run
     resumes instead of being refused as another model; a config that differs in a field is another model."""
