@@ -29,8 +29,9 @@ from perception.devices import DEVICE_CHOICES
 from pipelines.common import PRESETS, add_settings_argument, detector_stage
 
 #: flag -> the detector field it is short for (--set detector.FIELD=VALUE)
-FLAGS = {"--seed": "seed", "--backbone": "backbone", "--backbone-width": "backbone_width", "--input-scale": "input_scale",
-         "--fpn-channels": "fpn_channels", "--epochs": "epochs", "--checkpoint-every-s": "checkpoint_every_s", "--snapshot-every": "snapshot_every_iters",
+FLAGS = {"--seed": "seed", "--backbone": "backbone", "--backbone-width": "backbone_width",
+         "--input-scale": "input_scale", "--fpn-channels": "fpn_channels", "--epochs": "epochs",
+         "--checkpoint-every-s": "checkpoint_every_s", "--snapshot-every": "snapshot_every_iters",
          "--score-threshold": "score_threshold"}
 
 

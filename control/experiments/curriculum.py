@@ -207,14 +207,6 @@ def use_compile_cache(root: Path) -> Path:
     return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
 
 
-def _stage_record(run_dir: Path) -> dict | None:
-    """The stage's config.json, or None where it has none (or an unreadable one, which training rewrites)."""
-    try:
-        return json.loads((Path(run_dir) / "config.json").read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overrides: dict | None = None,
                      settings: Sequence[str] = (), tag: str = "", resume: Path | None = None,
                      stage: str | None = None, init: Path | None = None,
@@ -292,7 +284,10 @@ def train_curriculum(variant: str, preset: str, seed: int, root: Path, *, overri
         log(f"== {variant} / {st.name} (seed {seed}, simulated detector: {det_record['choice']}"
             f"{', as the run began' if own is not None else ''}) -> {run_dir}")
         log(trainer.replay.describe())
-        earlier = _stage_record(run_dir)
+        try:
+            earlier = read_stage_record(run_dir)
+        except (OSError, ValueError):  # none yet, or an unreadable one, which training rewrites
+            earlier = None
         resumed = trainer.resume()
         finished_before = trainer.epoch >= trainer.loop.epochs and earlier is not None
         if finished_before:
