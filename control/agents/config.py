@@ -163,6 +163,11 @@ class DDPGConfig:
     """TD targets clipped to this range; (-1/(1-gamma), 0) for rewards -1/0 (the pipeline sets it)."""
     action_l2: float = 1.0
     """Actor loss: -Q + action_l2 * mean(pre-tanh^2)."""
+    camera_action_l2: float | None = None
+    """The action L2's weight on the camera head where the head moves the camera (CameraPolicy.ACTIVE; None:
+    action_l2): the penalty that keeps a learned camera's steps short (ours; the L2 sums each head's pre-tanh
+    squares at its weight over the same mean). An unused camera head (static or random pretraining) keeps
+    action_l2, which holds it near zero for the handover."""
     random_eps: float = 0.2
     """Probability of a uniformly random action while collecting."""
     noise_std: float = 0.01
@@ -205,6 +210,8 @@ class DDPGConfig:
             raise AgentConfigError("batch_size must be >= 1")
         if not 0 <= self.random_eps <= 1 or self.noise_std < 0 or (self.camera_noise_std or 0) < 0:
             raise AgentConfigError("random_eps must be in [0, 1] and noise_std >= 0")
+        if self.action_l2 < 0 or (self.camera_action_l2 or 0) < 0:
+            raise AgentConfigError("action_l2 and camera_action_l2 must be >= 0 (0: no penalty on those actions)")
         if self.precision not in ("auto", "fp32", "bf16"):  # perception.devices.PRECISION_CHOICES (no torch here)
             raise AgentConfigError(f"ddpg.precision must be 'auto', 'fp32' or 'bf16', got {self.precision!r}")
 

@@ -219,10 +219,18 @@ class DDPGAgent:
         return parts.index_copy(1, torch.arange(c0, c1, device=grip_pre.device), cam)
 
     def _pretanh_l2(self, grip_pre, cam_pre) -> torch.Tensor:
-        """On every head the actor has: an unused camera head (static or random pretraining) is held
-        near zero, so that it keeps the camera still when the curriculum hands the camera over."""
-        sq = [grip_pre.pow(2)] + ([cam_pre.pow(2)] if cam_pre is not None else [])
-        return torch.cat(sq, dim=-1).mean()
+        """The action L2 of the actor loss, on every head the actor has, mean(pre-tanh^2) at action_l2: an
+        unused camera head (static or random pretraining) is held near zero, so that it keeps the camera still
+        when the curriculum hands the camera over; a camera head that moves the camera (ACTIVE) at
+        DDPGConfig.camera_action_l2 where set."""
+        d = self.ddpg
+        cam_w = d.action_l2 if d.camera_action_l2 is None or self.camera_policy is not CameraPolicy.ACTIVE \
+            else d.camera_action_l2
+        if cam_pre is None or cam_w == d.action_l2:  # one weight: the original's expression, bit for bit
+            sq = [grip_pre.pow(2)] + ([cam_pre.pow(2)] if cam_pre is not None else [])
+            return d.action_l2 * torch.cat(sq, dim=-1).mean()
+        n = grip_pre.shape[-1] + cam_pre.shape[-1]
+        return (d.action_l2 * grip_pre.pow(2).sum(-1) + cam_w * cam_pre.pow(2).sum(-1)).mean() / n
 
     def _random_camera(self, n: int, rng: np.random.Generator | None = None) -> torch.Tensor | None:
         if self.camera_policy is not CameraPolicy.RANDOM:
@@ -356,7 +364,7 @@ class DDPGAgent:
             camera_fill = action[:, self.layout.camera_action[0] : self.layout.camera_action[1]]  # what was executed
         pi = self._assemble(g, c, camera_fill)
         loss = -self._in_update("critic")(c_vec, c_img, pi, embedding=self._actor_loss_embedding(critic_embedding)).mean() \
-            + self.ddpg.action_l2 * self._pretanh_l2(g, c)
+            + self._pretanh_l2(g, c)
         if actor_emb is not None:
             loss = loss + self.cfg.aux_weight * self._aux_loss(actor_emb, privileged)
         return loss

@@ -145,6 +145,24 @@ def test_random_camera_override_moves_the_camera_at_random_and_holds_the_head_ne
         AgentConfig(camera_override="wiggle")
 
 
+def test_camera_action_l2_weighs_only_a_camera_head_that_moves_the_camera():
+    from dataclasses import replace
+
+    grip, cam = torch.full((3, 2), 1.0), torch.full((3, 2), 2.0)  # squares: 1 per gripper dim, 4 per camera dim
+    for override, expected in ((None, (2 * 1.0 + 0.25 * 2 * 4.0) / 4),  # learned camera: its head at 0.25
+                               (CameraPolicy.STATIC, 2.5), (CameraPolicy.RANDOM, 2.5)):  # unused head: action_l2
+        agent = _agent("cam-active-abstr", camera_override=override)
+        agent.ddpg = replace(agent.ddpg, action_l2=1.0, camera_action_l2=0.25)
+        assert float(agent._pretanh_l2(grip, cam)) == pytest.approx(expected), override
+    free = _agent("cam-active-abstr")
+    free.ddpg = replace(free.ddpg, camera_action_l2=0.0)
+    cam_pre = cam.clone().requires_grad_(True)
+    free._pretanh_l2(grip, cam_pre).backward()
+    assert cam_pre.grad is not None and float(cam_pre.grad.abs().max()) == 0.0  # no pull on the camera's steps
+    with pytest.raises(AgentConfigError, match="camera_action_l2"):
+        DDPGConfig(camera_action_l2=-1.0)
+
+
 def test_architecture_needing_images_refuses_a_state_env():
     with pytest.raises(AgentConfigError, match="needs images"):
         DDPGAgent(AgentConfig(architecture="cam-static"), DDPGConfig(), 7, 2, 4, LAYOUT, None)
