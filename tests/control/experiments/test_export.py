@@ -276,7 +276,7 @@ def test_an_export_keeps_the_actor_only_for_a_final_policy_and_everything_where_
 def test_the_committed_full_policies_still_load_for_acting(tmp_path):
     from pathlib import Path
 
-    committed = Path(__file__).resolve().parents[3] / "results/cpu/grid/rl/cam-active-abstr/seed0/policy.pt"
+    committed = Path(__file__).resolve().parents[3] / "results/cpu/grid/rl/cam-active-abstr/seed2/active-nodistr/policy.pt"
     agent, record = load_policy(committed, gym.make("control.envs:OccludedPushDistractors-v0"))
     assert not agent.actor_only and record["variant"] == "cam-active-abstr"
 
