@@ -84,7 +84,8 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
     policy (`export_policy`, actor-only: evaluation is all that reads it, unless another variant goes on from the
     last stage; where the last stage has not finished, the full policy of the last finished stage in that stage's
     folder instead, so that `restore_cell` can go on from it), the full policies of the finished stages that
-    another variant takes (`borrow_stages`) in their folders, its evaluations (EXPORTED_EVAL_FOLDERS: on the validation
+    another variant takes (`borrow_stages`) in their folders (one copy per export: a stage this cell borrowed keeps
+    none where its lender's export in ``dest`` holds the same policy, `_lenders_copy`), its evaluations (EXPORTED_EVAL_FOLDERS: on the validation
     and on the test scenes, with its own eye and with another) and, with ``video``, their first episode videos
     (what exists)."""
     root, dest = Path(root), Path(dest)
@@ -106,7 +107,11 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
             # nothing trains on from a finished cell's last stage unless another variant's curriculum goes on from it
             _copy_policy(src, keep, written, actor_only=done == len(stages) and stages[-1].name not in lent_names)
             for dst, d in lent.items():
-                if dst != keep:
+                if dst == keep:
+                    continue
+                if _lenders_copy(dest, d, variant, seed) is not None:  # a borrowed stage: one copy, the lender's
+                    dst.unlink(missing_ok=True)
+                else:
                     _copy_policy(stage_policy(d), dst, written)
             for old in [run / "policy.pt"] + [run / st.name / "policy.pt" for st in stages]:
                 if old != keep and old not in lent and old.exists():
@@ -145,6 +150,36 @@ def _lent_stages(variant: str) -> set[str]:
     return {stages[n - 1].name for other in VARIANTS if (n := shared_stages(variant, other))}
 
 
+def _lenders_copy(dest: Path, stage: Path, variant: str, seed: int) -> Path | None:
+    """Where ``stage`` (a stage folder of ``variant``'s cell) is a stage that another variant trained and lent
+    (`borrow_stages`; its config.json names that variant) and the lender's export in ``dest`` holds the same policy,
+    byte for byte: that copy (the borrower's export then keeps none of its own). Else None."""
+    record = read_stage_record(stage)
+    trainer = record.get("variant")
+    if trainer in (None, variant) or trainer not in VARIANTS:
+        return None
+    copy = Path(dest) / "rl" / run_name(trainer, record.get("tag", "")) / f"seed{seed}" / stage.name / "policy.pt"
+    policy = stage_policy(stage)
+    if not (copy.exists() and policy.name == RESTORED_POLICY and policy.exists()
+            and copy.read_bytes() == policy.read_bytes()):
+        return None
+    return copy
+
+
+def _exported_stage_policy(export: Path, stage: Path, seed: int) -> Path:
+    """The policy of an exported stage folder ``stage``: its own policy.pt, or, for a stage that another variant
+    trained and lent (its config.json names that variant), that variant's copy in the same export
+    (`_lenders_copy`)."""
+    own = Path(stage) / "policy.pt"
+    if own.exists() or not (Path(stage) / "config.json").exists():
+        return own
+    record = read_stage_record(stage)
+    trainer = record.get("variant")
+    if trainer not in VARIANTS:
+        return own
+    return Path(export) / "rl" / run_name(trainer, record.get("tag", "")) / f"seed{seed}" / Path(stage).name / "policy.pt"
+
+
 def _finished_prefix(dirs: list[Path]) -> int:
     """How many stages, from the first on, have finished (`stage_finished`)."""
     done = 0
@@ -158,8 +193,8 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
     video per variant), Table 1, Fig. 2, the claims, the eye figure and the grid's cell times."""
     root, dest = Path(root), Path(dest)
     written = []
-    for v in variants:
-        for s in seeds:
+    for v in sorted(variants, key=lambda v: list(VARIANTS).index(v) if v in VARIANTS else len(VARIANTS)):
+        for s in seeds:  # a lender (VARIANTS' order) before its borrowers, whose lent stages are then the lender's copy
             written += export_cell(root, v, s, dest, tag, video=s == seeds[0])
     for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv", "claims.md", "claims.json",
                  "eye_behaviour.png", "eye_behaviour.csv", "grid.json", "grid_time.md"):
@@ -190,7 +225,7 @@ def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "
     _put_prefix([src / st.name for st in stages[:done]], dirs, policy, written)
     for st, d in zip(stages[:done - 1], dirs):
         if st.name in _lent_stages(variant):  # the policy another variant goes on from (borrow_stages)
-            copy_file(src / st.name / "policy.pt", d / RESTORED_POLICY, written)
+            copy_file(_exported_stage_policy(export, src / st.name, seed), d / RESTORED_POLICY, written)
     return [st.name for st in stages[:done]]
 
 

@@ -273,6 +273,37 @@ def test_an_export_keeps_the_actor_only_for_a_final_policy_and_everything_where_
     assert "critic" not in torch.load(run / "policy.pt", weights_only=True)["agent"]
 
 
+def test_a_borrowed_stage_is_exported_once_as_its_lenders_and_put_back_from_that_copy(tmp_path):
+    """cam-active-abstr-vis takes cam-active-abstr's first two stages (`borrow_stages`): the export of both cells holds
+    the lent active-nodistr policy once, the lender's, and the borrower put back in a new checkout finds it there."""
+    root, export = tmp_path / "root", tmp_path / "export"
+    policy = checkpoint(tmp_path, "cam-active-abstr")
+    for st in ("static-nodistr", "active-nodistr", "distractors"):
+        d = stage_dir(root, "cam-active-abstr", 0, st)
+        stage_files(d, 2, 2)
+        d.joinpath("config.json").write_text(json.dumps({**read_stage_record(d), "variant": "cam-active-abstr"}))
+        (d / "checkpoint.pt").write_bytes(policy.read_bytes())
+    assert borrow_stages(root, "cam-active-abstr-vis", 0) == ("cam-active-abstr", ["static-nodistr", "active-nodistr"])
+    own = stage_dir(root, "cam-active-abstr-vis", 0, "distractors")
+    stage_files(own, 2, 2)
+    (own / "checkpoint.pt").write_bytes(policy.read_bytes())
+    lender, borrower = (export / "rl" / v / "seed0" for v in ("cam-active-abstr", "cam-active-abstr-vis"))
+    export_cell(root, "cam-active-abstr-vis", 0, export)  # alone: the borrower keeps the lent stage's policy
+    assert (borrower / "active-nodistr" / "policy.pt").exists()
+    export_results(root, ["cam-active-abstr-vis", "cam-active-abstr"], [0], export)  # both: the lender's copy only
+    lent = lender / "active-nodistr" / "policy.pt"
+    assert "critic" in torch.load(lent, weights_only=True)["agent"]
+    assert not (borrower / "active-nodistr" / "policy.pt").exists() and (borrower / "policy.pt").exists()
+    again = tmp_path / "again"
+    assert restore_cell(export, again, "cam-active-abstr-vis", 0) == ["static-nodistr", "active-nodistr", "distractors"]
+    put_back = stage_dir(again, "cam-active-abstr-vis", 0, "active-nodistr") / RESTORED_POLICY
+    assert put_back.read_bytes() == lent.read_bytes()
+    # an export whose lender holds another policy at that stage keeps the borrower's own copy
+    lent.write_bytes(checkpoint(tmp_path / "other", "cam-active-abstr").read_bytes())
+    export_cell(root, "cam-active-abstr-vis", 0, export)
+    assert (borrower / "active-nodistr" / "policy.pt").exists()
+
+
 def test_the_committed_full_policies_still_load_for_acting(tmp_path):
     from pathlib import Path
 
