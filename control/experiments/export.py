@@ -85,9 +85,9 @@ def export_cell(root: Path, variant: str, seed: int, dest: Path, tag: str = "", 
     last stage; where the last stage has not finished, the full policy of the last finished stage in that stage's
     folder instead, so that `restore_cell` can go on from it), the full policies of the finished stages that
     another variant takes (`borrow_stages`) in their folders (one copy per export: a stage this cell borrowed keeps
-    none where its lender's export in ``dest`` holds the same policy, `_lenders_copy`), its evaluations (EXPORTED_EVAL_FOLDERS: on the validation
-    and on the test scenes, with its own eye and with another) and, with ``video``, their first episode videos
-    (what exists)."""
+    none where its lender's export in ``dest`` holds the same policy, `_lenders_copy`), its evaluations
+    (EXPORTED_EVAL_FOLDERS: on the validation and on the test scenes, with its own eye and with another) and, with
+    ``video``, their first episode videos (what exists)."""
     root, dest = Path(root), Path(dest)
     name = run_name(variant, tag)
     run = dest / "rl" / name / f"seed{seed}"
@@ -177,7 +177,8 @@ def _exported_stage_policy(export: Path, stage: Path, seed: int) -> Path:
     trainer = record.get("variant")
     if trainer not in VARIANTS:
         return own
-    return Path(export) / "rl" / run_name(trainer, record.get("tag", "")) / f"seed{seed}" / Path(stage).name / "policy.pt"
+    lender = Path(export) / "rl" / run_name(trainer, record.get("tag", "")) / f"seed{seed}"
+    return lender / Path(stage).name / "policy.pt"
 
 
 def _finished_prefix(dirs: list[Path]) -> int:
