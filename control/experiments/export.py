@@ -150,35 +150,36 @@ def _lent_stages(variant: str) -> set[str]:
     return {stages[n - 1].name for other in VARIANTS if (n := shared_stages(variant, other))}
 
 
-def _lenders_copy(dest: Path, stage: Path, variant: str, seed: int) -> Path | None:
-    """Where ``stage`` (a stage folder of ``variant``'s cell) is a stage that another variant trained and lent
-    (`borrow_stages`; its config.json names that variant) and the lender's export in ``dest`` holds the same policy,
-    byte for byte: that copy (the borrower's export then keeps none of its own). Else None."""
+def _lender_policy(export: Path, stage: Path, seed: int, variant: str | None = None) -> Path | None:
+    """Where ``stage`` (a stage folder whose config.json names the variant that trained it) was trained by another
+    variant than ``variant`` (None: whatever variant its folder is of) and lent (`borrow_stages`): where that variant's
+    export in ``export`` keeps the stage's policy (it may not exist). Else None."""
+    if not (Path(stage) / "config.json").exists():
+        return None
     record = read_stage_record(stage)
     trainer = record.get("variant")
-    if trainer in (None, variant) or trainer not in VARIANTS:
+    if trainer is None or trainer == variant or trainer not in VARIANTS:
         return None
-    copy = Path(dest) / "rl" / run_name(trainer, record.get("tag", "")) / f"seed{seed}" / stage.name / "policy.pt"
-    policy = stage_policy(stage)
-    if not (copy.exists() and policy.name == RESTORED_POLICY and policy.exists()
-            and copy.read_bytes() == policy.read_bytes()):
+    lender = Path(export) / "rl" / run_name(trainer, record.get("tag", "")) / f"seed{seed}"
+    return lender / Path(stage).name / "policy.pt"
+
+
+def _lenders_copy(dest: Path, stage: Path, variant: str, seed: int) -> Path | None:
+    """Where ``stage`` (a stage folder of ``variant``'s cell) is a stage that another variant trained and lent and the
+    lender's export in ``dest`` holds the same policy, byte for byte (`_lender_policy`): that copy (the borrower's
+    export then keeps none of its own). Else None."""
+    copy, policy = _lender_policy(dest, stage, seed, variant), stage_policy(stage)
+    if copy is None or not (copy.exists() and policy.name == RESTORED_POLICY and policy.exists()
+                            and copy.read_bytes() == policy.read_bytes()):
         return None
     return copy
 
 
 def _exported_stage_policy(export: Path, stage: Path, seed: int) -> Path:
-    """The policy of an exported stage folder ``stage``: its own policy.pt, or, for a stage that another variant
-    trained and lent (its config.json names that variant), that variant's copy in the same export
-    (`_lenders_copy`)."""
+    """The policy of an exported stage folder ``stage``: its own policy.pt or, where it has none, the copy of the
+    variant that trained and lent it (`_lender_policy`)."""
     own = Path(stage) / "policy.pt"
-    if own.exists() or not (Path(stage) / "config.json").exists():
-        return own
-    record = read_stage_record(stage)
-    trainer = record.get("variant")
-    if trainer not in VARIANTS:
-        return own
-    lender = Path(export) / "rl" / run_name(trainer, record.get("tag", "")) / f"seed{seed}"
-    return lender / Path(stage).name / "policy.pt"
+    return own if own.exists() else (_lender_policy(export, stage, seed) or own)
 
 
 def _finished_prefix(dirs: list[Path]) -> int:
