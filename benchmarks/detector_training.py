@@ -6,9 +6,11 @@ side by side in one process, alternating rounds, with the ratios between them:
 - FPN 64 as `build_model` makes it now: `perception.roi_align`'s pooler (the same values, its CPU gradient
   a few matrix products instead of torchvision's one-threaded loop) and channels-last convolutions;
 - and each extra FPN width of `--widths`, and each ResNet width of `--backbone-widths` (`backbone_width`: the
-  stem's and first stage's channels, 64 in torchvision's ResNets), as `build_model` makes them.
+  stem's and first stage's channels, 64 in torchvision's ResNets), as `build_model` makes them;
+- `--precision`: the preset's model as now, its forward autocast to bf16 (`detector.precision=bf16`: what the
+  detector stage trains in with 'auto' on a CPU with AVX-512 BF16 or AMX), beside the same model in fp32.
 
-    python benchmarks/detector_training.py [--widths 128] [--backbone-widths 32] [--steps 3] [--rounds 3] [--threads 2]
+    python benchmarks/detector_training.py [--widths 128] [--backbone-widths 32] [--precision] [--steps 3] [--rounds 3] [--threads 2]
 
 The models are randomly initialised (the weights do not change the time); the inputs are random 64x64 images
 with one box each, as in `benchmarks/devices.py`, which times the same step on CPU and CUDA.
@@ -30,12 +32,14 @@ def sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def step_fn(model_cfg, train_cfg, device: torch.device, legacy: bool = False):
+def step_fn(model_cfg, train_cfg, device: torch.device, legacy: bool = False, precision: str = "fp32"):
     """One training step of a fresh model of ``model_cfg`` on a fixed random batch of train_cfg.batch_size;
-    ``legacy``: with torchvision's ROI pooler and NCHW convolutions, as `build_model` made it before."""
+    ``legacy``: with torchvision's ROI pooler and NCHW convolutions, as `build_model` made it before;
+    ``precision``: the forward's dtype, as `perception.detector_train.train_one_epoch` autocasts it."""
     from torchvision.ops import MultiScaleRoIAlign
 
     from perception.detector_train import make_optimizer
+    from perception.devices import autocast
     from perception.frcnn import build_model
 
     model = build_model(replace(model_cfg, pretrained=False))
@@ -56,7 +60,9 @@ def step_fn(model_cfg, train_cfg, device: torch.device, legacy: bool = False):
                         "labels": torch.ones(1, dtype=torch.int64, device=device)})
 
     def step():
-        loss = sum(model(images, targets).values())
+        with autocast(device, precision):
+            losses = model(images, targets)
+        loss = sum(v.float() for v in losses.values())
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -82,6 +88,7 @@ def main() -> None:
     p.add_argument("--widths", type=int, nargs="*", default=[], help="more FPN widths, built as now")
     p.add_argument("--backbone-widths", type=int, nargs="*", default=[],
                    help="ResNet widths (stem and first stage; torchvision's: 64) at the preset's FPN width")
+    p.add_argument("--precision", action="store_true", help="the preset's model with its forward in bf16 too")
     p.add_argument("--steps", type=int, default=3, help="timed steps per model and round")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
@@ -97,10 +104,16 @@ def main() -> None:
                 f"FPN {width}, torchvision pooler, NCHW": (width, True),
                 f"FPN {width}, now": (width, False)}
     variants |= {f"FPN {w}, now": (w, False) for w in args.widths}
-    models = {name: (replace(preset.model, fpn_channels=w), legacy) for name, (w, legacy) in variants.items()}
-    models |= {f"FPN {width}, ResNet width {b}": (replace(preset.model, backbone_width=b), False)
+    models = {name: (replace(preset.model, fpn_channels=w), legacy, "fp32") for name, (w, legacy) in variants.items()}
+    models |= {f"FPN {width}, ResNet width {b}": (replace(preset.model, backbone_width=b), False, "fp32")
                for b in args.backbone_widths}
-    steps = {name: step_fn(model, preset.train, cpu, legacy=legacy) for name, (model, legacy) in models.items()}
+    if args.precision:
+        from perception.devices import native_bf16
+
+        print(f"native bf16 on this CPU: {native_bf16(cpu)}")
+        models[f"FPN {width}, now, bf16"] = (preset.model, False, "bf16")
+    steps = {name: step_fn(model, preset.train, cpu, legacy=legacy, precision=prec)
+             for name, (model, legacy, prec) in models.items()}
     times: dict[str, list[float]] = {name: [] for name in steps}
     for _ in range(args.rounds):
         for name, step in steps.items():

@@ -21,7 +21,7 @@ import torch
 
 from data.io import replace_atomically, repo_relative, run_info, write_bytes, write_json
 from perception.coco_data import CocoCubeDataset
-from perception.devices import keep_freed_host_memory, resolve_device
+from perception.devices import keep_freed_host_memory, resolve_device, resolve_precision
 from perception.detector_train import (
     CHECKPOINT_NAME, SNAPSHOT_DIR, VISIBILITY_BINS, TrainConfig, calibrate, coco_ap, detection_by_size, fit,
     iterations_per_epoch, latest_checkpoint, per_image_outcomes, predict, rate_by_visibility, threshold_sweep,
@@ -225,8 +225,18 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
     model.to(device)  # weights were read onto the CPU; fit() loads its checkpoint into the moved model
     if eval_only or (found and found.state["epoch"] >= train_cfg.epochs):
         model.load_state_dict(found.state["model"])
+        # a checkpoint from before TrainConfig.precision trained in fp32
+        precision = found.state.get("precision_resolved", "fp32")
     else:
-        _train(model, model_cfg, train_cfg, train, out, seed, found, {"init": init_info, "run_info": info}, progress)
+        precision = resolve_precision(train_cfg.precision, device)
+        saved = found.state.get("precision_resolved") if found else None
+        if saved and saved != precision:
+            raise DetectorStageError(
+                f"{found.path} trained in {saved} and this run would go on in {precision} (precision "
+                f"{train_cfg.precision!r} on {device}): give --set detector.precision={saved} to finish it, or use "
+                f"another --out")
+        _train(model, model_cfg, train_cfg, train, out, seed, found,
+               {"init": init_info, "run_info": info, "precision_resolved": precision}, progress)
 
     plane_z = table_top_z(manifest) + LIFT_PLANE_ABOVE_TABLE_M
     result = evaluate_and_calibrate(model, model_cfg, val, val.coco, score_threshold, plane_z, out,
@@ -234,7 +244,7 @@ def train_and_calibrate(model_cfg: DetectorModelConfig, train_cfg: TrainConfig, 
     # --eval-only of a run of another schedule: the record is the run's own
     trained_with = found.state.get("train_config") if (found and eval_only) else None
     result.update({"model_config": model_cfg.to_dict(), "train_config": trained_with or train_cfg.to_dict(), "init": init_info,
-                   "run_info": info, "train_images": len(train), "val_images": len(val)})
+                   "precision_resolved": precision, "run_info": info, "train_images": len(train), "val_images": len(val)})
     write_json(out / "metrics.json", result)
     return result
 

@@ -18,6 +18,7 @@ from data.io import save_torch, write_text
 from perception.boxes import box_centre, iou_xyxy, xywh_to_xyxy
 from perception.camera import CameraPose, Intrinsics, lift_to_plane
 from perception.detector import PiecewiseLinear, SimulatedDetectorParams, paper_detection_curve
+from perception.devices import PRECISION_CHOICES, autocast, resolve_precision
 
 VISIBILITY_BINS = ((0.1, 0.3), (0.3, 0.6), (0.6, 1.0001))
 
@@ -49,6 +50,11 @@ class TrainConfig:
     checkpoint_every_s: float = 300.0
     """Wall-clock seconds between mid-epoch checkpoints (last.pt is also written at every epoch end);
     0 writes one after every iteration. Bounds the training lost to a kill."""
+    precision: str = "fp32"
+    """The dtype of the training forward pass (perception.devices.PRECISION_CHOICES): 'bf16' autocasts the
+    convolutions and matrix products to bfloat16 (the losses and the optimiser stay fp32), 'auto' does so where
+    the device computes bf16 natively (AVX-512 BF16 / AMX CPUs, recent GPUs), 'fp32' never. The resolved dtype
+    is recorded in metrics.json (``precision_resolved``). Evaluation always runs in fp32."""
     snapshot_every_iters: int = 0
     """Keep the weights every this many iterations (snapshots/iter<N>.pt: model, iteration, training seconds),
     so that AP and the detection rate can be measured against iterations (benchmarks/detector_schedule.py);
@@ -63,6 +69,8 @@ class TrainConfig:
             raise ValueError("epochs and batch_size must be >= 1")
         if not self.checkpoint_every_s >= 0:
             raise ValueError(f"checkpoint_every_s must be >= 0 seconds, got {self.checkpoint_every_s}")
+        if self.precision not in PRECISION_CHOICES:
+            raise ValueError(f"precision must be one of {', '.join(PRECISION_CHOICES)}, got {self.precision!r}")
         if self.snapshot_every_iters < 0:
             raise ValueError(f"snapshot_every_iters must be >= 0 iterations (0: none), got {self.snapshot_every_iters}")
 
@@ -102,6 +110,7 @@ def train_one_epoch(model, optimizer, loader, cfg: TrainConfig, epoch: int, star
     follows the global iteration, ``start_iteration`` onwards, for epochs of ``iters_per_epoch``."""
     model.train()
     device = next(model.parameters()).device
+    precision = resolve_precision(cfg.precision, device)
     sums: dict[str, float] = {}
     n = 0
     iteration = start_iteration
@@ -112,8 +121,10 @@ def train_one_epoch(model, optimizer, loader, cfg: TrainConfig, epoch: int, star
         lr = lr_at(cfg, iteration, iters_per_epoch)
         for g in optimizer.param_groups:
             g["lr"] = lr
-        losses = model([im.to(device) for im in images],
-                       [{k: v.to(device) if torch.is_tensor(v) else v for k, v in t.items()} for t in targets])
+        with autocast(device, precision):
+            losses = model([im.to(device) for im in images],
+                           [{k: v.to(device) if torch.is_tensor(v) else v for k, v in t.items()} for t in targets])
+        losses = {k: v.float() for k, v in losses.items()}  # fp32 already but for a bf16 head's; a no-op in fp32
         loss = sum(losses.values())
         values = {k: float(v.detach()) for k, v in losses.items()}
         if not math.isfinite(float(loss.detach())):

@@ -271,7 +271,7 @@ def eye_swap_figure(study, labels: tuple[str, str], out: Path, mode: str = "real
                   [f"{run}\n{lab}" if j == 0 else lab for run in runs for j, lab in enumerate(labels)],
                   fontsize=7, rotation=20, ha="right")
     ax.set_ylabel("success rate")
-    ax.set_title("success of each policy with each eye (a line per policy)", fontsize=9)
+    ax.set_title("success in each of the two evaluations (a line per run and seed)", fontsize=9)
     ax.grid(alpha=0.3)
     bars = [a for row in grid for a in row][1:1 + len(SWAP_PANELS)]
     x = np.arange(len(runs))
@@ -301,8 +301,9 @@ def eye_swap_figure(study, labels: tuple[str, str], out: Path, mode: str = "real
     for ax in rest:
         ax.axis("off")
     episodes = len(study.pairs[0].base)
-    fig.suptitle(f"The same policies with two eyes: {labels[0]} and {labels[1]}, {mode} detector, {episodes} "
-                 f"distractor scenes per policy (hatched: hidden-start scenes, v < {HIDDEN_START_VISIBLE})")
+    # the two folders pair by run and seed: one policy with two eyes, or two policies of one run and seed
+    fig.suptitle(f"{labels[0]} and {labels[1]}, paired by run, seed and scene: {mode} detector, {episodes} "
+                 f"distractor scenes per pair (hatched: hidden-start scenes, v < {HIDDEN_START_VISIBLE})")
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     _write_png(fig, Path(out), dpi=100)
     return {"policies": policies, "eyes": eyes, "first": first}

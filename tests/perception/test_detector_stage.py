@@ -152,6 +152,28 @@ def test_train_and_calibrate_trains_evaluates_and_writes_its_products(toy_datase
     train_and_calibrate(cfg.model, snap, cfg.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
 
 
+def test_a_run_records_the_precision_it_trained_in_and_is_not_finished_in_another(toy_dataset, tmp_path,
+                                                                                     monkeypatch):
+    import perception.devices
+
+    cfg, out = _smoke(precision="auto"), tmp_path / "det"
+    monkeypatch.setattr(perception.devices, "native_bf16", lambda device: True)  # 'auto' resolves to bf16
+    first = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, toy_dataset, MANIFEST, out, 0,
+                                preset_name="smoke")
+    assert first["precision_resolved"] == "bf16" and first["train_config"]["precision"] == "auto"
+    # the same setting on a machine without native bf16 would finish the run in fp32: refused, naming the fix
+    monkeypatch.setattr(perception.devices, "native_bf16", lambda device: False)
+    longer = replace(cfg.train, epochs=2)
+    with pytest.raises(DetectorStageError, match=r"trained in bf16 and this run would go on in fp32 .*"
+                                                 r"--set detector.precision=bf16"):
+        train_and_calibrate(cfg.model, longer, cfg.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
+    # evaluating it there is fine, and the record keeps the dtype it trained in
+    again = train_and_calibrate(cfg.model, cfg.train, cfg.score_threshold, toy_dataset, MANIFEST, out, 0,
+                                preset_name="smoke", eval_only=True)
+    assert again["precision_resolved"] == "bf16"
+    assert json.loads((out / "metrics.json").read_text())["precision_resolved"] == "bf16"
+
+
 def test_eval_only_without_a_checkpoint_names_the_make_target(toy_dataset, tmp_path):
     cfg = _smoke()
     with pytest.raises(DetectorStageError, match="train first with `make detector`"):

@@ -3,6 +3,8 @@ uninterrupted one, a damaged last.pt falls back to the previous checkpoint, last
 configured wall-clock interval. The smoke preset's ResNet-18 on eight synthetic 64 px images."""
 
 import json
+import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -187,3 +189,33 @@ def test_snapshots_keep_the_weights_at_every_nth_iteration_and_do_not_change_tra
     assert det.model.state_dict().keys() == model.state_dict().keys()
     with pytest.raises(ValueError, match="snapshot_every_iters"):
         TrainConfig(snapshot_every_iters=-1)
+
+
+def _conv1_dtypes(model):
+    """The dtypes of the backbone's first convolution's outputs, one per forward pass."""
+    seen = []
+    model.backbone.body.conv1.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
+    return seen
+
+
+def test_bf16_precision_autocasts_the_training_forward_and_keeps_fp32_weights(toy_train, tmp_path):
+    torch.set_flush_denormal(True)
+    cfg = replace(CFG, epochs=1, iters_per_epoch=2)
+    runs = {}
+    for precision in ("fp32", "bf16"):
+        model = _model()
+        seen = _conv1_dtypes(model)
+        result = fit(model, replace(cfg, precision=precision), toy_train, tmp_path / precision, SEED,
+                     checkpoint_extra=EXTRA)
+        runs[precision] = (model, seen, result)
+    (m32, seen32, r32), (m16, seen16, r16) = runs["fp32"], runs["bf16"]
+    assert seen32 == [torch.float32] * 2 and seen16 == [torch.bfloat16] * 2
+    assert all(p.dtype == torch.float32 for p in m16.parameters())  # the optimiser steps fp32 weights
+    assert all(math.isfinite(r["loss"]) for r in r16.history) and r16.iteration == 2
+    assert not torch.equal(m32.backbone.body.conv1.weight, m16.backbone.body.conv1.weight)
+    assert latest_checkpoint(tmp_path / "bf16").state["train_config"]["precision"] == "bf16"
+
+
+def test_precision_must_be_one_of_the_choices():
+    with pytest.raises(ValueError, match="precision must be one of auto, fp32, bf16, got 'fp16'"):
+        TrainConfig(precision="fp16")
