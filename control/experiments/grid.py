@@ -200,11 +200,17 @@ def _run_ray(cells, train_cell, num_cpus, cpus_per_cell, gpus_per_cell, retries,
     return done
 
 
+def _cell_key(entry: dict) -> tuple[str, str, int]:
+    """A grid.json entry's cell: variant, tag (`make rl ARGS='--tag T'`; an entry without one is untagged) and seed,
+    so that a study's tagged run of a variant and seed keeps its own entry beside the untagged one's."""
+    return entry["variant"], entry.get("tag", ""), entry["seed"]
+
+
 def merge_cells(grid_json: Path, new: list[dict], replace: bool = True) -> None:
-    """``grid_json``'s record with the cell entries ``new``, sorted by (variant, seed): an entry of a cell the
-    record has replaces it (``replace``) or is dropped."""
+    """``grid_json``'s record with the cell entries ``new``, sorted by (variant, tag, seed): an entry of a cell
+    (`_cell_key`) the record has replaces it (``replace``) or is dropped."""
     record = json.loads(grid_json.read_text()) if grid_json.exists() else {"cells": []}
-    key = lambda c: (c["variant"], c["seed"])  # noqa: E731
+    key = _cell_key
     have, incoming = {key(c) for c in record.get("cells", [])}, {key(c) for c in new}
     kept = [c for c in record.get("cells", []) if not (replace and key(c) in incoming)]
     added = [c for c in new if replace or key(c) not in have]
@@ -213,7 +219,7 @@ def merge_cells(grid_json: Path, new: list[dict], replace: bool = True) -> None:
         write_json(grid_json, record)
 
 
-def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_cell: float) -> None:
+def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_cell: float, tag: str = "") -> None:
     """Add (or replace) one finished cell's times in ``grid_json``, so the record grows cell by cell and a
     grid resumed in another run keeps the cells of the earlier ones. ``wall_s``: this run's time on the cell
     (near 0 where its stages had finished before); ``stages_wall_s``: its stages' own clocks, which carry
@@ -224,7 +230,8 @@ def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_
     stages_wall = round(sum(st["wall_s"] for st in entry["result"] if "trained_by" not in st), 1)
     put_back = bool(entry["result"]) and all(st.get("restored") or st.get("finished_before") for st in entry["result"])
     merge_cells(Path(grid_json), replace=not put_back, new=[{
-        "variant": cell.variant, "seed": cell.seed, "wall_s": entry["wall_s"], "stages_wall_s": stages_wall,
+        "variant": cell.variant, **({"tag": tag} if tag else {}), "seed": cell.seed, "wall_s": entry["wall_s"],
+        "stages_wall_s": stages_wall,
         "engine": engine, "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "machine": entry.get("machine"), "stages": entry["result"]}])
 

@@ -92,7 +92,7 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
         log(f"\n##### rl: {len(cells)} cells ({preset}, engine {engine})")
 
         def landed(cell: Cell, entry: dict) -> None:
-            record_cell(out / "grid.json", cell, entry, engine, cpus_per_cell)
+            record_cell(out / "grid.json", cell, entry, engine, cpus_per_cell, tag)
             if export is not None:  # again in the driver: a cell that a cluster's node trained lands here too
                 export_cell(root, cell.variant, cell.seed, export, tag, video=False)
                 copy_file(out / "grid.json", Path(export) / "grid.json", [])

@@ -116,6 +116,20 @@ def test_a_cell_named_again_after_it_finished_in_this_checkout_keeps_the_entry_o
     assert json.loads(grid.read_text())["cells"] == [first]
 
 
+def test_a_tagged_run_of_a_variant_and_seed_keeps_its_own_entry_beside_the_untagged_one(tmp_path):
+    """A study's `--tag` run of cam-active-abstr seed 2 in the grid's root must not replace the grid's own seed 2."""
+    grid, cell = tmp_path / "grid.json", Cell("cam-active-abstr", 2)
+    stage = {"stage": "static-nodistr", "epochs": 12, "env_steps": 4000, "dir": "x"}
+    record_cell(grid, cell, {"wall_s": 610.0, "result": [{**stage, "wall_s": 600.0}]}, "local", 2)
+    record_cell(grid, cell, {"wall_s": 410.0, "result": [{**stage, "wall_s": 400.0}]}, "local", 2, tag="study")
+    cells = json.loads(grid.read_text())["cells"]
+    assert [(c.get("tag", ""), c["stages_wall_s"]) for c in cells] == [("", 600.0), ("study", 400.0)]
+    # the tagged one trained again replaces only its own entry
+    record_cell(grid, cell, {"wall_s": 510.0, "result": [{**stage, "wall_s": 500.0}]}, "local", 2, tag="study")
+    cells = json.loads(grid.read_text())["cells"]
+    assert [(c.get("tag", ""), c["stages_wall_s"]) for c in cells] == [("", 600.0), ("study", 500.0)]
+
+
 def test_grid_time_sums_each_machine_and_sizes_the_grid_for_n_cores_from_the_measured_cells():
     fast = {"cpu": "Xeon", "cache": "480 MB", "cpus": 2, "gpu": None}
     st = lambda name, s, **kw: {"stage": name, "wall_s": s, **kw}  # noqa: E731
