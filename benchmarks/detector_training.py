@@ -35,11 +35,10 @@ def sync(device: torch.device) -> None:
 def step_fn(model_cfg, train_cfg, device: torch.device, legacy: bool = False, precision: str = "fp32"):
     """One training step of a fresh model of ``model_cfg`` on a fixed random batch of train_cfg.batch_size;
     ``legacy``: with torchvision's ROI pooler and NCHW convolutions, as `build_model` made it before;
-    ``precision``: the forward's dtype, as `perception.detector_train.train_one_epoch` autocasts it."""
+    ``precision``: the forward's dtype (`perception.detector_train.training_losses`, as training computes them)."""
     from torchvision.ops import MultiScaleRoIAlign
 
-    from perception.detector_train import make_optimizer
-    from perception.devices import autocast
+    from perception.detector_train import make_optimizer, training_losses
     from perception.frcnn import build_model
 
     model = build_model(replace(model_cfg, pretrained=False))
@@ -60,9 +59,7 @@ def step_fn(model_cfg, train_cfg, device: torch.device, legacy: bool = False, pr
                         "labels": torch.ones(1, dtype=torch.int64, device=device)})
 
     def step():
-        with autocast(device, precision):
-            losses = model(images, targets)
-        loss = sum(v.float() for v in losses.values())
+        loss = sum(training_losses(model, images, targets, device, precision).values())
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -103,6 +103,14 @@ def set_backbone_trainable(model, trainable: bool) -> None:
         p.requires_grad_(trainable)
 
 
+def training_losses(model, images, targets, device: torch.device, precision: str) -> dict[str, torch.Tensor]:
+    """The detector's training losses for one batch, its forward under `perception.devices.autocast` of the
+    resolved ``precision`` ('fp32' | 'bf16'); each loss fp32 (a no-op in fp32) for the sum and its backward."""
+    with autocast(device, precision):
+        losses = model(images, targets)
+    return {k: v.float() for k, v in losses.items()}
+
+
 def train_one_epoch(model, optimizer, loader, cfg: TrainConfig, epoch: int, start_iteration: int,
                     iters_per_epoch: int, on_iteration: Callable[[dict], None] | None = None,
                     max_iterations: int | None = None) -> dict:
@@ -121,10 +129,9 @@ def train_one_epoch(model, optimizer, loader, cfg: TrainConfig, epoch: int, star
         lr = lr_at(cfg, iteration, iters_per_epoch)
         for g in optimizer.param_groups:
             g["lr"] = lr
-        with autocast(device, precision):
-            losses = model([im.to(device) for im in images],
-                           [{k: v.to(device) if torch.is_tensor(v) else v for k, v in t.items()} for t in targets])
-        losses = {k: v.float() for k, v in losses.items()}  # fp32 already but for a bf16 head's; a no-op in fp32
+        losses = training_losses(model, [im.to(device) for im in images],
+                                 [{k: v.to(device) if torch.is_tensor(v) else v for k, v in t.items()} for t in targets],
+                                 device, precision)
         loss = sum(losses.values())
         values = {k: float(v.detach()) for k, v in losses.items()}
         if not math.isfinite(float(loss.detach())):
