@@ -210,12 +210,11 @@ def merge_cells(grid_json: Path, new: list[dict], replace: bool = True) -> None:
     """``grid_json``'s record with the cell entries ``new``, sorted by (variant, tag, seed): an entry of a cell
     (`_cell_key`) the record has replaces it (``replace``) or is dropped."""
     record = json.loads(grid_json.read_text()) if grid_json.exists() else {"cells": []}
-    key = _cell_key
-    have, incoming = {key(c) for c in record.get("cells", [])}, {key(c) for c in new}
-    kept = [c for c in record.get("cells", []) if not (replace and key(c) in incoming)]
-    added = [c for c in new if replace or key(c) not in have]
+    have, incoming = {_cell_key(c) for c in record.get("cells", [])}, {_cell_key(c) for c in new}
+    kept = [c for c in record.get("cells", []) if not (replace and _cell_key(c) in incoming)]
+    added = [c for c in new if replace or _cell_key(c) not in have]
     if added:
-        record["cells"] = sorted(kept + added, key=key)
+        record["cells"] = sorted(kept + added, key=_cell_key)
         write_json(grid_json, record)
 
 
