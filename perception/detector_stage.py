@@ -67,10 +67,12 @@ DETECTOR_PRESETS = {
         score_threshold=0.5, dataset_preset="smoke"),
     # ResNet-18 FPN from scratch at 2x (128 px), a narrow FPN and box head, AdamW + cosine, 3 epochs (1,500
     # iterations; 0.8 s each on 2 cores): 2 epochs cost the policies in the loop 2.2 points of success with the
-    # 256-wide FPN (docs/experiments.md, "Detector, cpu preset").
+    # 256-wide FPN (docs/experiments.md, "Detector, cpu preset"). The training forward in bf16 where the CPU
+    # (AVX-512 BF16, AMX) or GPU has it, fp32 elsewhere: x1.36 per iteration on a Zen 5 VM, -0.8 points
+    # [-2.4, +0.8] in the loop over 1,500 paired test episodes (docs/experiments.md, "Cheaper cells").
     "cpu": DetectorPreset(
         DetectorModelConfig(backbone="resnet18", input_scale=2, box_head_dim=256, **LEAN),
-        TrainConfig(epochs=3, batch_size=16, lr=1e-3, warmup_iters=200),
+        TrainConfig(epochs=3, batch_size=16, lr=1e-3, warmup_iters=200, precision="auto"),
         score_threshold=0.9, dataset_preset="cpu"),
     # The paper: ResNet-101 FPN, COCO init, 64 px upscaled x4, anchors 4/8/16 px at 64 px (and two
     # larger levels for the FPN's 5 maps), 5 epochs heads-only at 1e-3 then all layers to epoch 10
@@ -85,6 +87,9 @@ DETECTOR_PRESETS = {
 
 #: TrainConfig fields that do not change what a run trains: a run may resume under other values of them
 RESUMABLE_UNDER_ANY = ("checkpoint_every_s", "snapshot_every_iters")
+#: compared as the dtype it resolves to, not as the setting (`train_and_calibrate`): a run trained in fp32 is the
+#: same run under ``auto`` on a machine where that resolves to fp32, and a finished run is reused under any
+COMPARED_RESOLVED = ("precision",)
 
 
 def schedule_differences(saved: dict | None, cfg: TrainConfig) -> list[str]:
@@ -93,7 +98,7 @@ def schedule_differences(saved: dict | None, cfg: TrainConfig) -> list[str]:
     epochs than saved extend the run (`make detector ARGS="--epochs N"` trains on); fewer are a difference."""
     now = cfg.to_dict()
     return [f"{k} {saved[k]!r} (now {now[k]!r})" for k in now
-            if saved and k in saved and k not in RESUMABLE_UNDER_ANY and saved[k] != now[k]
+            if saved and k in saved and k not in RESUMABLE_UNDER_ANY + COMPARED_RESOLVED and saved[k] != now[k]
             and not (k == "epochs" and now[k] > saved[k])]
 
 

@@ -174,6 +174,27 @@ def test_a_run_records_the_precision_it_trained_in_and_is_not_finished_in_anothe
     assert json.loads((out / "metrics.json").read_text())["precision_resolved"] == "bf16"
 
 
+def test_a_finished_fp32_run_is_reused_under_auto_and_an_unfinished_one_is_not_resumed_in_bf16(toy_dataset, tmp_path,
+                                                                                                monkeypatch):
+    import perception.devices
+
+    fp32, out = _smoke(precision="fp32"), tmp_path / "det"
+    train_and_calibrate(fp32.model, fp32.train, fp32.score_threshold, toy_dataset, MANIFEST, out, 0, preset_name="smoke")
+    trained = (out / "last.pt").stat().st_mtime_ns
+    monkeypatch.setattr(perception.devices, "native_bf16", lambda device: True)  # 'auto' resolves to bf16
+    auto = replace(fp32.train, precision="auto")
+    assert not schedule_differences(fp32.train.to_dict(), auto)  # the setting alone is no other schedule
+    # finished: reused as it is (a preset that moved to 'auto' keeps the detector it has), nothing trained again
+    again = train_and_calibrate(fp32.model, auto, fp32.score_threshold, toy_dataset, MANIFEST, out, 0,
+                                preset_name="smoke")
+    assert again["precision_resolved"] == "fp32" and (out / "last.pt").stat().st_mtime_ns == trained
+    # unfinished (more epochs): going on in bf16 would mix two dtypes, refused with the setting that finishes it
+    with pytest.raises(DetectorStageError, match=r"trained in fp32 and this run would go on in bf16 .*"
+                                                 r"--set detector.precision=fp32"):
+        train_and_calibrate(fp32.model, replace(auto, epochs=2), fp32.score_threshold, toy_dataset, MANIFEST, out, 0,
+                            preset_name="smoke")
+
+
 def test_eval_only_without_a_checkpoint_names_the_make_target(toy_dataset, tmp_path):
     cfg = _smoke()
     with pytest.raises(DetectorStageError, match="train first with `make detector`"):
