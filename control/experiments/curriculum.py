@@ -126,7 +126,7 @@ def build_stage(variant: str, stage: Stage, preset: RLPreset, seed: int, run_dir
     is_state = arch == "state"
     agent_cfg = replace(preset.state_agent if is_state else preset.agent, architecture=arch,
                         camera_override=stage.camera_override)
-    ddpg_cfg = preset.state_ddpg if is_state else preset.ddpg
+    ddpg_cfg = replace(preset.state_ddpg if is_state else preset.ddpg, **stage.ddpg)
     loop_cfg = stage_loop_config(preset, stage, is_state, overrides)
     env_kwargs = {**stage.env_kwargs, "detector": SimulatedDetector(detector or SimulatedDetectorParams())}
     if agent_cfg.critic == "privileged":

@@ -57,6 +57,7 @@ ROW_NAMES = {
     "cam-active-full": "active full",
     "cam-random": "random camera",
     "cam-static": "static",
+    "cam-active-abstr-camera-l2": "active + abstr, camera action L2 0.1 (ours)",
     "cam-active-abstr-mem": "active + abstr, memory (ours)",
     "cam-random-mem": "random camera, memory (ours)",
     "cam-static-mem": "static, memory (ours)",

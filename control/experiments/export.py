@@ -11,13 +11,13 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from control.experiments.evaluation import EVAL_CAMERAS
-from control.experiments.grid import merge_cells
+from control.experiments.grid import cell_key, grid_time_markdown, merge_cells
 from control.experiments.runs import (
     EVAL_FOLDERS, RESTORED_POLICY, ExperimentError, eval_folder, read_stage_record, recorded_sim_detector, run_name,
     stage_dir, stage_finished, stage_policy,
 )
 from control.experiments.variants import GRID, VARIANTS, shared_stages
-from data.io import save_torch, write_bytes, write_json
+from data.io import save_torch, write_bytes, write_json, write_text
 
 
 #: Every folder of a preset's evaluations that an export carries: the policies' own eyes on each scene set, and the
@@ -199,9 +199,31 @@ def export_results(root: Path, variants: list[str], seeds: list[int], dest: Path
         for s in seeds:  # a lender (VARIANTS' order) before its borrowers, whose lent stages are then the lender's copy
             written += export_cell(root, v, s, dest, tag, video=s == seeds[0])
     for name in ("table1.md", "table1.json", "fig2.png", "fig2_curves.csv", "claims.md", "claims.json",
-                 "eye_behaviour.png", "eye_behaviour.csv", "grid.json", "grid_time.md"):
+                 "eye_behaviour.png", "eye_behaviour.csv"):
         copy_file(root / "paper" / name, dest / name, written)
+    export_grid_entries(root, [(v, s) for v in variants for s in seeds], dest, tag, written)
     return written
+
+
+def export_grid_entries(root: Path, cells: Sequence[tuple[str, int]], dest: Path, tag: str = "",
+                        written: list[Path] | None = None) -> None:
+    """The entries of ``cells`` ((variant, seed) of ``tag``) in the root's grid.json (``root``/paper) merged into
+    ``dest``/grid.json, replacing those cells' entries there and keeping the other cells the export holds, and
+    ``dest``/grid_time.md made from that record: an export counts the cells it holds, not every cell that
+    trained under the same root (a study's tagged cells beside the grid's own)."""
+    src = Path(root) / "paper" / "grid.json"
+    if not src.exists():
+        return
+    want = {(v, tag, s) for v, s in cells}
+    entries = [c for c in json.loads(src.read_text()).get("cells", []) if cell_key(c) in want]
+    if not entries:
+        return
+    merge_cells(Path(dest) / "grid.json", entries)
+    record = json.loads((Path(dest) / "grid.json").read_text())
+    cpus = max(c.get("cpus_per_cell", 2) for c in record["cells"])
+    write_text(Path(dest) / "grid_time.md", grid_time_markdown(record, cpus))
+    if written is not None:
+        written += [Path(dest) / "grid.json", Path(dest) / "grid_time.md"]
 
 
 def restore_cell(export: Path, root: Path, variant: str, seed: int, tag: str = "") -> list[str]:

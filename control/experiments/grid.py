@@ -200,7 +200,7 @@ def _run_ray(cells, train_cell, num_cpus, cpus_per_cell, gpus_per_cell, retries,
     return done
 
 
-def _cell_key(entry: dict) -> tuple[str, str, int]:
+def cell_key(entry: dict) -> tuple[str, str, int]:
     """A grid.json entry's cell: variant, tag (`make rl ARGS='--tag T'`; an entry without one is untagged) and seed,
     so that a study's tagged run of a variant and seed keeps its own entry beside the untagged one's."""
     return entry["variant"], entry.get("tag", ""), entry["seed"]
@@ -208,13 +208,13 @@ def _cell_key(entry: dict) -> tuple[str, str, int]:
 
 def merge_cells(grid_json: Path, new: list[dict], replace: bool = True) -> None:
     """``grid_json``'s record with the cell entries ``new``, sorted by (variant, tag, seed): an entry of a cell
-    (`_cell_key`) the record has replaces it (``replace``) or is dropped."""
+    (`cell_key`) the record has replaces it (``replace``) or is dropped."""
     record = json.loads(grid_json.read_text()) if grid_json.exists() else {"cells": []}
-    have, incoming = {_cell_key(c) for c in record.get("cells", [])}, {_cell_key(c) for c in new}
-    kept = [c for c in record.get("cells", []) if not (replace and _cell_key(c) in incoming)]
-    added = [c for c in new if replace or _cell_key(c) not in have]
+    have, incoming = {cell_key(c) for c in record.get("cells", [])}, {cell_key(c) for c in new}
+    kept = [c for c in record.get("cells", []) if not (replace and cell_key(c) in incoming)]
+    added = [c for c in new if replace or cell_key(c) not in have]
     if added:
-        record["cells"] = sorted(kept + added, key=_cell_key)
+        record["cells"] = sorted(kept + added, key=cell_key)
         write_json(grid_json, record)
 
 

@@ -16,12 +16,12 @@ from typing import Callable, Sequence
 from control.experiments.claims import claims_markdown, judge_claims
 from control.experiments.curriculum import train_curriculum
 from control.experiments.evaluation import EVAL_PRESETS, EvalConfig, default_eval_root, evaluate_runs, report
-from control.experiments.export import borrow_stages, copy_file, export_cell, restore_export
+from control.experiments.export import borrow_stages, export_cell, export_grid_entries, restore_export
 from control.experiments.figures import eye_figure, figure2
 from control.experiments.grid import Cell, grid_time_markdown, record_cell, run_cells
 from control.experiments.presets import PRESET_CONFIGS, apply_settings
 from control.experiments.runs import ExperimentError, sim_detector_params
-from control.experiments.variants import EVALUATED, MEMORY_VARIANTS, VARIANTS
+from control.experiments.variants import EVALUATED, OURS, VARIANTS
 from data.io import write_bytes, write_json, write_text
 
 
@@ -95,12 +95,12 @@ def run_paper(preset: str, root: Path, variants: list[str], seeds: list[int], *,
             record_cell(out / "grid.json", cell, entry, engine, cpus_per_cell, tag)
             if export is not None:  # again in the driver: a cell that a cluster's node trained lands here too
                 export_cell(root, cell.variant, cell.seed, export, tag, video=False)
-                copy_file(out / "grid.json", Path(export) / "grid.json", [])
+                export_grid_entries(root, [(cell.variant, cell.seed)], Path(export), tag)
 
         run_cells(cells, cell_fn, engine=engine, num_cpus=ray_cpus, cpus_per_cell=cpus_per_cell,
                   gpus_per_cell=1 if device == "cuda" else 0, retries=retries, log=log, on_done=landed)
     if evaluate:
-        in_table = [v for v in variants if v in EVALUATED + MEMORY_VARIANTS]
+        in_table = [v for v in variants if v in EVALUATED + OURS]
         log(f"\n##### eval-real-detector: {in_table}, seeds {seeds}")
         evaluate_runs(preset, root, in_table, seeds, eval_cfg, out_root=ev, tag=tag, log=log,
                       progress=progress, device=device)

@@ -18,23 +18,27 @@ class Stage:
     """The stage's AgentConfig.camera_override (None: the architecture's camera policy)."""
     finetune: bool = False
     """A stage that starts from the previous stage's weights; it trains RLPreset.finetune_epochs."""
+    ddpg: dict = field(default_factory=dict)
+    """DDPGConfig fields this stage sets over the preset's (and over ``--set ddpg.*``): what a variant of ours
+    changes in the learner, e.g. the camera's action price."""
     budget_of: str | None = None
     """A variant whose whole curriculum's env steps this stage trains for, at whatever preset (its epochs
     computed by `control.experiments.presets.stage_loop_config`): a baseline given the same experience as the
     curriculum it is compared with. None: the preset's epochs."""
 
 
-def _chain(active: bool, distractor_kwargs: dict | None = None, every: dict | None = None) -> tuple[Stage, ...]:
+def _chain(active: bool, distractor_kwargs: dict | None = None, every: dict | None = None,
+           ddpg: dict | None = None) -> tuple[Stage, ...]:
     """Paper curriculum: without distractors first (active cameras: static-camera pretraining
     first), then with distractors from those weights. ``every``: env settings of every stage (e.g. the
-    observation's memory)."""
-    e = every or {}
+    observation's memory); ``ddpg``: DDPGConfig fields of every stage (`Stage.ddpg`)."""
+    e, c = every or {}, ddpg or {}
     d = {**e, **(distractor_kwargs or {})}
     stages = [Stage("static-nodistr", "control.envs:OccludedPush-v0", dict(e),
-                    camera_override=CameraPolicy.STATIC if active else None)]
+                    camera_override=CameraPolicy.STATIC if active else None, ddpg=dict(c))]
     if active:
-        stages.append(Stage("active-nodistr", "control.envs:OccludedPush-v0", dict(e), finetune=True))
-    stages.append(Stage("distractors", "control.envs:OccludedPushDistractors-v0", d, finetune=True))
+        stages.append(Stage("active-nodistr", "control.envs:OccludedPush-v0", dict(e), finetune=True, ddpg=dict(c)))
+    stages.append(Stage("distractors", "control.envs:OccludedPushDistractors-v0", d, finetune=True, ddpg=dict(c)))
     return tuple(stages)
 
 
@@ -47,6 +51,12 @@ MEMORY = {"memory": "filter"}
 #: distractor stage, where the cube hides: a re-detection of a 10 cm stale estimate earns 0.5, twice the visibility
 #: reward's 0.25 per detected step.
 ESTIMATE_REWARD = {"estimate_reward": 5.0}
+
+
+#: Ours, a lighter price on the camera's actions (DDPGConfig.camera_action_l2; the hand's stays the preset's
+#: action_l2): at 5 seeds on the test scenes its eye finds a hidden cube before cam-active-abstr's on 0.52 of the
+#: hidden starts against 0.12, at the same success (docs/experiments.md, "The camera's action penalty").
+CAMERA_L2 = {"camera_action_l2": 0.1}
 
 
 #: variant -> (architecture, curriculum). docs/spec.md "Variants to run".
@@ -78,6 +88,10 @@ VARIANTS: dict[str, tuple[str, tuple[Stage, ...]]] = {
     "cam-static-mem": ("cam-static", _chain(False, every=MEMORY)),
     # ours: the memory and the information reward (ESTIMATE_REWARD); its first two stages are cam-active-abstr-mem's
     "cam-active-abstr-mem-info": ("cam-active-abstr", _chain(True, ESTIMATE_REWARD, every=MEMORY)),
+    # ours: the camera's actions priced at CAMERA_L2, every stage (as `--set ddpg.camera_action_l2=0.1`; the price
+    # applies where the camera acts, so its static-camera stage trains as cam-active-abstr's does, but it is not
+    # lent: a lent stage's full policy would go into every export of cam-active-abstr, 3.2 MB a cell)
+    "cam-active-abstr-camera-l2": ("cam-active-abstr", _chain(True, ddpg=CAMERA_L2)),
     # the learner's proof: true cube xy observed, no image (beyond the paper)
     "state": ("state", (Stage("state", "control.envs:OccludedPushState-v0"),)),
 }
@@ -103,7 +117,9 @@ GRID = ("cam-static", "cam-static-absolute", "cam-static-image", "cam-active-abs
 TABLE1 = ("cam-active-abstr", "cam-active-abstr-vis", "cam-active-full", "cam-random", "cam-static")
 #: The variants evaluated with the real detector in distractor scenes: Table 1's, and the from-scratch run of the
 #: curriculum claim and ours (rows below the paper's). The others of GRID are read at their first stage (Fig. 2a).
-#: (MEMORY_VARIANTS are evaluated too, `control.experiments.paper`.)
+#: (OURS are evaluated too, `control.experiments.paper`.)
 EVALUATED = TABLE1 + ("cam-active-abstr-scratch", "cam-active-abstr-randpre")
 #: Ours: the camera policies with memory, evaluated like Table 1's (rows below the paper's).
 MEMORY_VARIANTS = ("cam-active-abstr-mem", "cam-random-mem", "cam-static-mem", "cam-active-abstr-mem-info")
+#: Every variant of ours that is evaluated like Table 1's, in the order of its rows below the paper's.
+OURS = ("cam-active-abstr-camera-l2",) + MEMORY_VARIANTS

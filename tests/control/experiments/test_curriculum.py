@@ -152,6 +152,23 @@ def test_a_stage_with_reward_terms_clips_its_targets_to_them_and_stores_what_the
     assert shared_stages("cam-active-abstr-mem-info", "cam-active-abstr-mem") == 2
 
 
+def test_a_stage_sets_its_own_learner_fields_over_the_presets_and_records_them(tmp_path):
+    """build_stage: a variant's Stage.ddpg (cam-active-abstr-camera-l2: the camera's action price) reaches the
+    agent that trains and the stage's record, in every stage; an override of the preset's other fields (--set)
+    still holds, and the plain variant keeps the preset's."""
+    from dataclasses import replace
+
+    preset = PRESET_CONFIGS["smoke"]
+    preset = replace(preset, ddpg=replace(preset.ddpg, action_l2=0.5))  # as --set ddpg.action_l2=0.5 gives it
+    for stage in VARIANTS["cam-active-abstr-camera-l2"][1]:
+        trainer, record = build_stage("cam-active-abstr-camera-l2", stage, preset, 0, tmp_path / stage.name, {})
+        assert record["stage"]["ddpg"] == {"camera_action_l2": 0.1}
+        assert trainer.agent.ddpg.camera_action_l2 == 0.1 == record["ddpg"]["camera_action_l2"]
+        assert record["ddpg"]["action_l2"] == 0.5
+    _, plain = build_stage("cam-active-abstr", VARIANTS["cam-active-abstr"][1][-1], preset, 0, tmp_path / "plain", {})
+    assert plain["ddpg"]["camera_action_l2"] is None and plain["stage"]["ddpg"] == {}
+
+
 def test_a_stage_where_nothing_reads_the_image_renders_none_and_trains_the_same(tmp_path):
     import torch
 

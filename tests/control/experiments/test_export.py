@@ -326,3 +326,30 @@ def test_a_stage_trained_with_another_simulated_detector_or_settings_is_not_lent
                          settings=["ddpg.batch_size=128"]) is None  # the lender had no --set
     assert borrow_stages(root, "cam-active-abstr-vis", 1, sim_detector=calibrated) == (
         "cam-active-abstr", ["static-nodistr"])
+
+
+def test_an_export_holds_the_grid_entries_of_its_own_cells_not_every_cell_of_the_root(tmp_path):
+    """A study's tagged cells train under the grid's root: exporting them writes their entries (and the time
+    table of those) into the export's grid.json, beside the cells it held before, not the root's other cells."""
+    from control.experiments.export import export_grid_entries
+    from control.experiments.grid import Cell, record_cell
+
+    root, export = tmp_path / "root", tmp_path / "export"
+    stage = {"stage": "static-nodistr", "epochs": 12, "env_steps": 4000, "dir": "x"}
+    for variant, seed, tag, wall in (("cam-active-abstr", 0, "", 600.0), ("cam-active-abstr", 0, "study", 500.0),
+                                     ("cam-active-abstr", 1, "study", 400.0), ("cam-static", 0, "study", 300.0)):
+        record_cell(root / "paper" / "grid.json", Cell(variant, seed),
+                    {"wall_s": wall, "result": [{**stage, "wall_s": wall}]}, "local", 2, tag=tag)
+    export_grid_entries(root, [("cam-static", 0)], export, "study")  # an earlier export of the study
+    written = []
+    export_grid_entries(root, [("cam-active-abstr", 1)], export, "study", written)
+    cells = json.loads((export / "grid.json").read_text())["cells"]
+    assert [(c["variant"], c.get("tag", ""), c["seed"]) for c in cells] == [
+        ("cam-active-abstr", "study", 1), ("cam-static", "study", 0)]
+    assert written == [export / "grid.json", export / "grid_time.md"]
+    assert "| all | 2 | 0.2 |" in (export / "grid_time.md").read_text()  # 400 + 300 s of these two cells
+    # export_results: the exported cells' entries only, whatever else the root's grid.json holds
+    dest = tmp_path / "out"
+    export_results(root, ["cam-active-abstr"], [0], dest, tag="study")
+    cells = json.loads((dest / "grid.json").read_text())["cells"]
+    assert [(c["variant"], c.get("tag", ""), c["seed"]) for c in cells] == [("cam-active-abstr", "study", 0)]

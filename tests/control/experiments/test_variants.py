@@ -12,6 +12,8 @@ def test_variants_share_the_stages_before_the_first_that_differs_and_only_with_t
     assert shared_stages("cam-active-full", "cam-active-abstr") == 0  # another architecture
     assert shared_stages("cam-random", "cam-static") == 0
     assert shared_stages("cam-active-abstr", "cam-active-abstr") == 0
+    # the camera's price is in every stage's learner (Stage.ddpg), the static-camera one's too: nothing shared
+    assert shared_stages("cam-active-abstr-camera-l2", "cam-active-abstr") == 0
 
 
 def test_every_stage_a_grid_variant_trains_is_read_by_table_1_fig_2_or_a_claim():
