@@ -353,18 +353,27 @@ def table_markdown(agg: dict, episodes: int, camera: str | None = None) -> str:
 PRESENTATION_FIELDS = ("videos", "video_scale")
 
 
-def same_evaluation(a: dict, b: dict) -> bool:
-    """Do two evaluations' ``settings`` give the same numbers: the same detector, threshold, calibration, episodes,
-    scenes and eye, whatever number of videos each wrote (PRESENTATION_FIELDS). An EvalConfig field that a record
-    predates reads as its default (an evaluation written before ``camera`` existed is one of the policy's own eye)."""
+def evaluation_differences(a: dict, b: dict) -> list[str]:
+    """What two evaluations' ``settings`` differ in that changes their numbers, one ``key: a -> b`` item each (eval
+    fields as ``eval.FIELD``): the detector, its weights, threshold, calibration, episodes, scenes and eye, whatever
+    number of videos each wrote (PRESENTATION_FIELDS). An EvalConfig field that a record predates reads as its default
+    (an evaluation written before ``camera`` existed is one of the policy's own eye). Empty: the same evaluation."""
     defaults = asdict(EvalConfig())
 
     def numbers(s: dict) -> dict:
         given = s.get("eval", {})
-        return {**s, "eval": {k: given[k] if k in given else defaults[k] for k in {*defaults, *given}
-                              if k not in PRESENTATION_FIELDS}}
+        flat = {k: v for k, v in s.items() if k != "eval"}
+        flat.update({f"eval.{k}": given[k] if k in given else defaults[k] for k in {*defaults, *given}
+                     if k not in PRESENTATION_FIELDS})
+        return flat
 
-    return numbers(a) == numbers(b)
+    na, nb = numbers(a), numbers(b)
+    return [f"{k}: {na.get(k)} -> {nb.get(k)}" for k in sorted({*na, *nb}) if na.get(k) != nb.get(k)]
+
+
+def same_evaluation(a: dict, b: dict) -> bool:
+    """Do two evaluations' ``settings`` give the same numbers (`evaluation_differences` finds nothing)."""
+    return not evaluation_differences(a, b)
 
 
 #: Episodes per policy of an evaluation on the test scenes unless asked otherwise (`--scenes test`), by preset: Table
@@ -416,9 +425,14 @@ def evaluate_runs(preset: str, root: Path, variants: list[str], seeds: list[int]
             epoch = load_checkpoint(ck)["epoch"]
             if done.exists():
                 prev = json.loads(done.read_text())
-                if same_evaluation(prev["settings"], settings) and prev["policy"]["epoch"] == epoch:
+                changed = evaluation_differences(prev["settings"], settings)
+                if prev["policy"]["epoch"] != epoch:
+                    changed.append(f"policy epoch: {prev['policy']['epoch']} -> {epoch}")
+                if not changed:
                     log(f"{v} seed {seed}: already evaluated ({done})")
                     continue
+                # e.g. a detector retrained on another machine: other weights, so every policy is evaluated again
+                log(f"{v} seed {seed}: evaluated before with other settings ({'; '.join(changed)}); evaluating again")
             log(f"{v} seed {seed}: {ck} (epoch {epoch}), {cfg.episodes} episodes per detector")
             result = evaluate_policy(ck, detectors, cfg, out, log, progress, device)
             result["policy"]["run"] = name

@@ -235,11 +235,18 @@ def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_
         "machine": entry.get("machine"), "stages": entry["result"]}])
 
 
+#: the widest of `machine`'s vector extensions, as the grid-time table names it: it decides which kernels torch runs
+#: and whether ``precision=auto`` trains in bf16 (AVX-512 BF16, AMX) or fp32, so two VMs of one model name and cache
+#: but another extension are other machines there
+SIMD_NAMES = (("amx_bf16", "AMX"), ("avx512_bf16", "AVX-512 BF16"), ("avx512f", "AVX-512"), ("avx2", "AVX2"))
+
+
 def _machine_name(m: dict | None) -> str:
     if not m:
         return "not recorded (an entry from before grid.json named machines)"
-    return ", ".join([m["cpu"]] + ([f"cache {m['cache']}"] if m.get("cache") else []) + [f"{m['cpus']} CPUs"]
-                     + ([m["gpu"]] if m.get("gpu") else []))
+    simd = next((name for flag, name in SIMD_NAMES if flag in (m.get("simd") or ())), None)
+    return ", ".join([m["cpu"]] + ([f"cache {m['cache']}"] if m.get("cache") else []) + ([simd] if simd else [])
+                     + [f"{m['cpus']} CPUs"] + ([m["gpu"]] if m.get("gpu") else []))
 
 
 def grid_time_markdown(record: dict, cpus_per_cell: float = 2, cores: Sequence[int] = (2, 8, 16, 32, 64)) -> str:

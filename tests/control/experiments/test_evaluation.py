@@ -245,7 +245,12 @@ def test_asking_for_other_videos_does_not_evaluate_again_and_every_evaluation_na
     lines.clear()
     ev.evaluate_runs("smoke", root, ["cam-static"], [0], ev.EvalConfig(episodes=2, videos=0, score_threshold=0.5),
                      log=lines.append, device="cpu")
-    assert not any("already evaluated" in x for x in lines)  # more episodes do
+    assert not any("already evaluated" in x for x in lines)  # more episodes do, and the log says what changed
+    assert any("evaluated before with other settings (eval.episodes: 1 -> 2)" in x for x in lines), lines
+    # a detector retrained to the same path (on another machine: other weights) is another evaluation, named so
+    assert ev.evaluation_differences({"detector": "d/last.pt", "detector_weights": "aa", "eval": {"episodes": 1}},
+                                     {"detector": "d/last.pt", "detector_weights": "bb", "eval": {"episodes": 1}}
+                                     ) == ["detector_weights: aa -> bb"]
     assert not ev.same_evaluation({"eval": {"episodes": 1, "videos": 0}}, {"eval": {"episodes": 2, "videos": 0}})
     # a record written before the eye could be replaced is one of the policy's own eye, not of a random one
     assert ev.same_evaluation({"eval": {"episodes": 1}}, {"eval": {"episodes": 1, "camera": None}})

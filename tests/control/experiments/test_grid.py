@@ -140,12 +140,16 @@ def test_grid_time_sums_each_machine_and_sizes_the_grid_for_n_cores_from_the_mea
                          st("distractors", 1800.0)]},
              {"variant": "cam-static", "seed": 0, "stages_wall_s": 7200.0,
               "stages": [st("static-nodistr", 7200.0)]}]
+    bf16 = {**fast, "simd": ["avx2", "avx512f", "avx512_bf16"]}  # the same model and cache, bf16 kernels
+    cells.append({"variant": "cam-random", "seed": 0, "stages_wall_s": 360.0, "machine": bf16,
+                  "stages": [st("static-nodistr", 360.0)]})
     text = grid_time_markdown({"cells": cells}, cpus_per_cell=2, cores=(2, 4, 8))
     assert "| Xeon, cache 480 MB, 2 CPUs | 2 | 1.5 |" in text  # the lender's stage counts in its own cell only
+    assert "| Xeon, cache 480 MB, AVX-512 BF16, 2 CPUs | 1 | 0.1 |" in text  # another machine for the table
     assert "| not recorded (an entry from before grid.json named machines) | 1 | 2.0 |" in text
-    assert "| all | 3 | 3.5 |" in text
-    assert "| 2 | 1 | 3.5 |" in text  # one at a time: the vis cell takes its pretraining from its lender
-    assert "| 4 | 2 | 2.2 |" in text  # 2 h | 1.17 h (vis, training its own pretraining) + 1 h
+    assert "| all | 4 | 3.6 |" in text
+    assert "| 2 | 1 | 3.6 |" in text  # one at a time: the vis cell takes its pretraining from its lender
+    assert "| 4 | 2 | 2.2 |" in text  # 2 h | 1.17 h (vis, training its own pretraining) + 1 h + 0.1 h
     assert "| 8 | 4 | 2.0 |" in text  # the longest cell
 
 
