@@ -52,6 +52,13 @@ class GridError(RuntimeError):
 RETRIABLE = (OSError, EOFError, MemoryError)
 
 
+#: the vector extensions `machine` records (Linux's /proc/cpuinfo flags), widest first, with the name the grid-time
+#: table gives the widest one a machine has: it decides which kernels torch runs
+#: and whether ``precision=auto`` trains in bf16 (AVX-512 BF16, AMX) or fp32, so two VMs of one model name and cache
+#: but another extension are other machines there
+SIMD_NAMES = (("amx_bf16", "AMX"), ("avx512_bf16", "AVX-512 BF16"), ("avx512f", "AVX-512"), ("avx2", "AVX2"))
+
+
 def machine() -> dict:
     """What a cell's minutes were measured on, read where it ran: the CPU model and its cache as Linux's
     /proc/cpuinfo gives them (VMs of one model name differ 2x in speed, their caches tell them apart), the
@@ -68,7 +75,7 @@ def machine() -> dict:
                 info["cache"] = value.strip()
             elif key.strip() == "flags":
                 flags = set(value.split())
-                info["simd"] = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in flags]
+                info["simd"] = [f for f, _ in reversed(SIMD_NAMES) if f in flags]
                 break
     except OSError:  # not Linux
         pass
@@ -233,12 +240,6 @@ def record_cell(grid_json: Path, cell: Cell, entry: dict, engine: str, cpus_per_
         "stages_wall_s": stages_wall,
         "engine": engine, "cpus_per_cell": cpus_per_cell, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "machine": entry.get("machine"), "stages": entry["result"]}])
-
-
-#: the widest of `machine`'s vector extensions, as the grid-time table names it: it decides which kernels torch runs
-#: and whether ``precision=auto`` trains in bf16 (AVX-512 BF16, AMX) or fp32, so two VMs of one model name and cache
-#: but another extension are other machines there
-SIMD_NAMES = (("amx_bf16", "AMX"), ("avx512_bf16", "AVX-512 BF16"), ("avx512f", "AVX-512"), ("avx2", "AVX2"))
 
 
 def _machine_name(m: dict | None) -> str:
